@@ -161,15 +161,17 @@ class DatasetFrames:
             if s.goal_relabeling == "uniform"
             else np.full(length, length - 1)
         )
-        use_goal, use_lang = trajectory.task_choice(length, has_language, rng, s.keep_both_tasks)
+        texts = [x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in language]
+        step_has_language = np.array([has_language and bool(x) for x in texts], bool)
+        use_goal, use_lang = trajectory.task_choice(
+            length, step_has_language, rng, s.keep_both_tasks
+        )
         hist, pad = trajectory.history_indices(length, s.window)
         chunks, chunk_mask = trajectory.action_chunks(action, hist, s.action_horizon)
         chunk_mask &= action_valid
         out = []
         for t in trajectory.subsample_steps(length, s.max_frames_per_episode, rng):
-            text = (
-                language[t].decode("utf-8") if isinstance(language[t], bytes) else str(language[t])
-            )
+            text = texts[t]
             out.append(
                 {
                     "dataset": self.id,
@@ -193,7 +195,7 @@ class DatasetFrames:
                     "action_pad_mask": chunk_mask[t],
                     "language": text if use_lang[t] else "",
                     "use_goal": bool(use_goal[t]),
-                    "use_lang": bool(use_lang[t] and text),
+                    "use_lang": bool(use_lang[t]),
                 }
             )
         return out

@@ -73,19 +73,24 @@ def uniform_goal_indices(length: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def task_choice(
-    length: int, has_language: bool, rng: np.random.Generator, keep_both: float = 0.0
+    length: int,
+    has_language: bool | np.ndarray,
+    rng: np.random.Generator,
+    keep_both: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per step, whether the task keeps its goal image and its language: (use_goal [T], use_lang [T]).
 
-    With language, each sample keeps one of the two at random (never neither), or both with
-    probability ``keep_both``; without language, the goal image always."""
-    if not has_language:
+    ``has_language`` is one flag for the episode or one per step [T]. A step with language keeps
+    one of the two at random (never neither), or both with probability ``keep_both``; a step
+    without language keeps the goal image."""
+    has = np.broadcast_to(np.asarray(has_language, bool), (length,))
+    if not has.any():
         return np.ones(length, bool), np.zeros(length, bool)
     u = rng.random(length)
     both = u < keep_both
     goal_only = (u >= keep_both) & (u < keep_both + (1 - keep_both) / 2)
-    use_goal = both | goal_only
-    use_lang = both | ~goal_only
+    use_goal = both | goal_only | ~has
+    use_lang = (both | ~goal_only) & has
     return use_goal, use_lang
 
 

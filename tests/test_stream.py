@@ -159,3 +159,121 @@ def test_changed_dataset_is_refused(mixed_manifest, tmp_path):
     bad.write_text(json.dumps(data))
     with pytest.raises(Exception, match="changed since the manifest was built"):
         manifest.load_manifest(str(bad))
+
+
+def _long_episode(index, length):
+    """Episode 0 of ``index`` tiled to ``length`` steps (is_first/is_last kept consistent)."""
+    episode = index.read(0)
+    steps = episode["steps"]
+    n = len(steps["action"])
+    take = np.arange(length) % n
+    tiled = {
+        k: (v[take] if isinstance(v, np.ndarray) else [v[i] for i in take])
+        for k, v in steps.items()
+    }
+    return {"steps": tiled, "episode_metadata": episode["episode_metadata"]}
+
+
+def _frames_source(m, **overrides):
+    d = m["datasets"][0]
+    settings = manifest.settings_of(m, **overrides)
+    index = stream.EpisodeIndex(d["path"], "train", settings)
+    src = stream.DatasetFrames(index, d, 0, settings, m["action_dim"], m["proprio_dim"], seed=0)
+    return d, index, src
+
+
+def test_long_episodes_give_at_most_100_frames_per_pass(m):
+    _, index, src = _frames_source(m)
+    out = src.frames_of(_long_episode(index, 250))
+    ts = [f["t"] for f in out]
+    assert len(ts) == 100 and ts == sorted(ts) and len(set(ts)) == 100 and max(ts) < 250
+    _, index2, src2 = _frames_source(m, max_frames_per_episode=None)
+    assert len(src2.frames_of(_long_episode(index2, 250))) == 250
+    index.close(), index2.close()
+
+
+def test_goals_are_uniform_over_the_future_and_last_without_relabelling(m):
+    _, index, src = _frames_source(m)
+    episode = index.read(0)
+    length = len(episode["steps"]["action"])
+    offsets = collections.Counter()
+    for _ in range(60):
+        for f in src.frames_of(episode):
+            if f["t"] == 0:
+                offsets[f["goal_index"]] += 1
+    assert len(offsets) > length // 2  # many different future goals for step 0, not one
+    assert max(offsets.values()) < 60 * 0.5
+    _, index2, fixed = _frames_source(m, goal_relabeling="none")
+    assert {f["goal_index"] for f in fixed.frames_of(index2.read(0))} == {length - 1}
+    index.close(), index2.close()
+
+
+def test_steps_without_text_keep_the_goal_image(m):
+    _, index, src = _frames_source(m)
+    episode = index.read(0)
+    steps = dict(episode["steps"])
+    lang = list(steps["language_instruction"])
+    lang[1::2] = [b""] * len(lang[1::2])  # every other step has no instruction
+    steps["language_instruction"] = np.array(lang, dtype=object)
+    for _ in range(20):
+        for f in src.frames_of({"steps": steps, "episode_metadata": episode["episode_metadata"]}):
+            assert f["use_goal"] or f["use_lang"], f["t"]
+            if f["t"] % 2:
+                assert f["use_goal"] and not f["use_lang"] and f["language"] == ""
+    index.close()
+
+
+def test_bounds_normalization_inverts_with_q01_q99(m):
+    d, index, src = _frames_source(m, normalization="bounds")
+    episode = index.read(0)
+    raw = episode["steps"]["action"]
+    stats = d["statistics"]["action"]
+    for f in src.frames_of(episode):
+        chunk, valid = f["action"][-1], f["action_pad_mask"][-1][:, 0]
+        assert (np.abs(chunk[valid][:, :6]) <= 1.0).all()
+        np.testing.assert_array_equal(chunk[valid][:, 6], raw[f["t"] : f["t"] + valid.sum(), 6])
+        inside = (raw[f["t"] : f["t"] + valid.sum()] >= np.array(stats["q01"])) & (
+            raw[f["t"] : f["t"] + valid.sum()] <= np.array(stats["q99"])
+        )
+        back = trajectory.unnormalize(chunk[valid], stats, "bounds", stats["mask"])
+        np.testing.assert_allclose(
+            back[inside], raw[f["t"] : f["t"] + valid.sum()][inside], atol=1e-5
+        )
+    index.close()
+
+
+def test_shuffle_buffer_mixes_the_order():
+    buf = stream.ShuffleBuffer(100, np.random.default_rng(0))
+    out = [x for i in range(5000) if (x := buf.push_pop(i)) is not None]
+    assert len(out) == 4900 and len(set(out)) == 4900  # nothing duplicated or lost
+    assert out != sorted(out)
+    displacement = np.abs(np.array(out) - np.arange(100, 5000))
+    assert displacement.mean() > 50  # frames leave far from where they came in
+
+
+def test_only_the_primary_camera_is_cropped(m, monkeypatch):
+    seen = []
+    real = frames.augment_params
+    monkeypatch.setattr(
+        frames, "augment_params", lambda u, crop=True: seen.append(crop) or real(u, crop=crop)
+    )
+    settings = manifest.settings_of(m)
+    source = stream.SampleSource(m, settings, "train", seed=0)
+    frame, seed = source.next()
+    out = stream._allocate(settings, 1, m["action_dim"], m["proprio_dim"], settings.action_horizon)
+    stream.materialize(frame, seed, 0, out, settings, [d["name"] for d in m["datasets"]])
+    assert seen == [True, True, False, False]  # primary obs + goal crop; wrist obs + goal do not
+    source.close()
+
+
+def test_float_images_are_scaled_to_minus_one_one(m):
+    with stream.Stream(m, image_format="float", augment=False) as s:
+        b = next(s)
+    with stream.Stream(m, augment=False) as s:
+        u = next(s)
+    img = b["observation/image_primary"]
+    assert img.dtype == np.float32 and img.min() >= -1.0 and img.max() <= 1.0
+    real = u["observation/pad_mask_dict/image_primary"]
+    np.testing.assert_allclose(
+        img[real], u["observation/image_primary"][real].astype(np.float32) / 127.5 - 1.0, atol=1e-6
+    )

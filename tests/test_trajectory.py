@@ -44,6 +44,10 @@ def test_task_choice_never_neither():
     assert (goal | lang).all() and 0.4 < goal.mean() < 0.6 and not (goal & lang).any()
     goal, lang = tr.task_choice(10, False, rng)
     assert goal.all() and not lang.any()
+    per_step = np.arange(1000) % 2 == 0  # odd steps carry no instruction
+    goal, lang = tr.task_choice(1000, per_step, rng)
+    assert (goal | lang).all() and goal[1::2].all() and not lang[1::2].any()
+    assert 0.4 < lang[::2].mean() < 0.6
 
 
 def test_history_pad_mask_false_exactly_before_start():
