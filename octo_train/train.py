@@ -280,13 +280,14 @@ class TrainResult:
     val_loss: float | None
     samples_per_s: float
     reinitialized: list[str]
+    model: str = ""
 
 
 def train(
     manifest_path: str,
     run_dir: str,
     *,
-    model: str = "octo-tiny",
+    model: str | None = None,
     model_overrides: dict[str, Any] | None = None,
     train_cfg: TrainConfig | None = None,
     resume: bool = False,
@@ -294,7 +295,10 @@ def train(
     progress: bool = True,
     stream_overrides: dict[str, Any] | None = None,
 ) -> TrainResult:
-    """Train on ``manifest_path`` into ``run_dir`` (see module docstring)."""
+    """Train on ``manifest_path`` into ``run_dir`` (see module docstring).
+
+    model: a size name (default octo-tiny; with ``init_from``, the pretrained run's own size, the
+    only one whose transformer can be kept)."""
     import jax
     from tqdm import tqdm
 
@@ -315,7 +319,9 @@ def train(
         saved = json.load(open(run_file))
         model, model_overrides = saved["model"]["name"], _tuple_fields(saved["model"])
         train_cfg = dataclasses.replace(TrainConfig(**saved["train"]), steps=train_cfg.steps)
-    cfg = model_config(model, **(model_overrides or {}))
+    elif init_from:
+        model, model_overrides = _pretrained_model(init_from, model, model_overrides, train_cfg)
+    cfg = model_config(model or "octo-tiny", **(model_overrides or {}))
     encoder = text_encoder(train_cfg.text_encoder)
     spec = spec_from_manifest(manifest, encoder.dim)
     learner = Learner(cfg, spec, train_cfg)
@@ -327,7 +333,9 @@ def train(
         params, opt_state, meta = restore_checkpoint(mngr, latest, params, opt_state)
         start_step, start_sample = int(meta["step"]), int(meta["stream"]["samples"])
         _truncate_metrics(run_dir, start_step)
-    elif init_from:
+    elif resume:  # killed before its first checkpoint: start over, logging each step once
+        _truncate_metrics(run_dir, 0)
+    if latest is None and init_from:
         pre_params, _ = restore_params(init_from)
         params, kept, reinit = merge_pretrained(params, pre_params)
         opt_state = learner.tx.init(params)
@@ -434,7 +442,16 @@ def train(
         val_loss,
         samples_done / max(elapsed, 1e-9),
         reinit,
+        cfg.name,
     )
+
+
+def pretrained_text_encoder(run_dir: str) -> str | None:
+    """The text encoder a finished run was trained with (None when it does not say)."""
+    path = os.path.join(run_dir, RUN_FILE)
+    if not os.path.exists(path):
+        return None
+    return json.load(open(path))["train"].get("text_encoder")
 
 
 def _jsonable(x):
@@ -443,6 +460,32 @@ def _jsonable(x):
     if isinstance(x, tuple):
         return list(x)
     raise TypeError(type(x))
+
+
+def _pretrained_model(
+    init_from: str, model: str | None, overrides: dict[str, Any] | None, train_cfg: TrainConfig
+) -> tuple[str, dict[str, Any] | None]:
+    """The model size to finetune with: the pretrained run's own (its transformer is what is
+    kept). A different ``model`` is refused; a different text encoder is allowed and said."""
+    from oxe_pipeline.errors import OxeError
+
+    path = os.path.join(init_from, RUN_FILE)
+    if not os.path.exists(path):
+        raise OxeError(f"--init {init_from}: not a training run (no {RUN_FILE})")
+    pre = json.load(open(path))
+    name = pre["model"]["name"]
+    if model is not None and model != name:
+        raise OxeError(
+            f"--init {init_from} is a {name} run; finetuning keeps its transformer, so the model "
+            f"must be {name} (leave --config out), not {model}"
+        )
+    encoder = pre["train"].get("text_encoder")
+    if encoder and encoder != train_cfg.text_encoder:
+        print(
+            f"finetuning note: language is embedded with {train_cfg.text_encoder!r}, the "
+            f"pretrained run used {encoder!r}; the language projection is re-learned"
+        )
+    return name, {**_tuple_fields(pre["model"]), **(overrides or {})}
 
 
 def _tuple_fields(model_dict: dict[str, Any]) -> dict[str, Any]:
@@ -504,8 +547,14 @@ def _truncate_metrics(run_dir: str, step: int) -> None:
     path = os.path.join(run_dir, METRICS_FILE)
     if not os.path.exists(path):
         return
+    keep = []
     with open(path) as f:
-        keep = [line for line in f if line.strip() and json.loads(line)["step"] <= step]
+        for line in f:
+            try:
+                if json.loads(line)["step"] <= step:
+                    keep.append(line)
+            except (ValueError, KeyError):  # a line cut off by a kill
+                continue
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
         f.writelines(keep)

@@ -367,9 +367,9 @@ def mix_sample(manifest_path, batches, role, save_grid, overrides):
 @click.option(
     "--config",
     "model",
-    default="octo-tiny",
-    show_default=True,
+    default=None,
     type=click.Choice(["dummy", "octo-mini", "octo-tiny", "octo-small", "octo-base"]),
+    help="Model size  [default: octo-tiny; with --init, the pretrained run's size]",
 )
 @click.option("--steps", type=click.IntRange(min=1), default=1000, show_default=True)
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True)
@@ -381,7 +381,10 @@ def mix_sample(manifest_path, batches, role, save_grid, overrides):
 @click.option("--checkpoint-every", type=click.IntRange(min=1), default=100, show_default=True)
 @click.option("--log-every", type=click.IntRange(min=1), default=10, show_default=True)
 @click.option(
-    "--text-encoder", type=click.Choice(["use", "t5", "hash"]), default="use", show_default=True
+    "--text-encoder",
+    type=click.Choice(["use", "t5", "hash"]),
+    default=None,
+    help="Instruction encoder  [default: use; with --init, the pretrained run's]",
 )
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option(
@@ -413,8 +416,11 @@ def train(
 ):
     """Train (or finetune) the Octo policy on MANIFEST's stream."""
     from octo_train.config import TrainConfig
+    from octo_train.train import pretrained_text_encoder
     from octo_train.train import train as run_training
 
+    if text_encoder is None:
+        text_encoder = (pretrained_text_encoder(init_from) if init_from else None) or "use"
     cfg = TrainConfig(
         steps=steps,
         batch_size=batch_size,
@@ -431,7 +437,7 @@ def train(
     )
     val = f", validation loss {result.val_loss:.4f}" if result.val_loss is not None else ""
     click.echo(
-        f"trained {model} for {result.steps} steps: loss {result.first_loss:.4f} -> {result.last_loss:.4f}{val}; {result.samples_per_s:.1f} samples/s"
+        f"trained {result.model} for {result.steps} steps: loss {result.first_loss:.4f} -> {result.last_loss:.4f}{val}; {result.samples_per_s:.1f} samples/s"
     )
     click.echo(f"  run: {run_dir} (checkpoints, metrics.jsonl, tensorboard/)")
 

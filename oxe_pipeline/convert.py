@@ -640,6 +640,9 @@ def _prepare_staging(staging_dir: str, fingerprint: str) -> None:
     failure = os.path.join(staging_dir, FAILURE_FILE)
     if os.path.exists(failure):
         os.remove(failure)
+    for name in os.listdir(staging_dir):
+        if ".tmp-" in name:  # a write cut off by a killed run (we hold the lock: nobody else's)
+            os.remove(os.path.join(staging_dir, name))
     rlds.write_json_atomically(plan_path, {"fingerprint": fingerprint})
 
 
@@ -814,7 +817,11 @@ def _finalize(
     content, table = stats.dataset_fingerprint(staging_dir, known)
     stats.write_statistics(staging_dir, doc, content, table)
     for name in os.listdir(staging_dir):
-        if name.endswith((".done.json", ".progress", ".stats.pkl")) or name == PLAN_FILE:
+        if (
+            name.endswith((".done.json", ".progress", ".stats.pkl"))
+            or name == PLAN_FILE
+            or ".tmp-" in name
+        ):
             os.remove(os.path.join(staging_dir, name))
     staging.publish(staging_dir, where["final"], overwrite=options.overwrite)
     return ConversionResult(

@@ -70,6 +70,12 @@ class StreamSettings:
                 k: tuple(v) if not isinstance(v, int) else (v, v)
                 for k, v in data["image_sizes"].items()
             }
+            roles = set(data["image_sizes"])
+            if not roles or roles - {"primary", "wrist"}:
+                raise OxeError(
+                    f"stream settings: image_sizes names cameras {sorted(roles)}; "
+                    "it takes 'primary' and/or 'wrist' (a camera left out is not streamed)"
+                )
         return cls(**data)
 
     def replace(self, **changes) -> StreamSettings:

@@ -153,7 +153,10 @@ class DatasetFrames:
         action_valid[: steps["action"].shape[1]] = True
         language = steps["language_instruction"]
         has_language = bool(meta.get("episode_metadata/has_language", any(language)))
-        has = {r: bool(meta.get(f"episode_metadata/has_image_{r}", False)) for r in CAMERAS}
+        has = {  # a camera the manifest's image_sizes leave out is not streamed
+            r: bool(meta.get(f"episode_metadata/has_image_{r}", False)) and r in s.image_sizes
+            for r in CAMERAS
+        }
         images = {r: steps.get(f"observation/image_{r}") for r in CAMERAS}
 
         goals = (
@@ -281,6 +284,8 @@ def _allocate(
     dtype = np.float32 if settings.image_format == "float" else np.uint8
     out: dict[str, Any] = {}
     for role in CAMERAS:
+        if role not in settings.image_sizes:
+            continue
         h, wd = settings.image_sizes[role]
         out[f"observation/image_{role}"] = np.zeros((batch, w, h, wd, 3), dtype)
         out[f"task/image_{role}"] = np.zeros((batch, h, wd, 3), dtype)
@@ -332,6 +337,8 @@ def materialize(
 
     k = frames.AUGMENT_DRAWS
     for c, role in enumerate(CAMERAS):
+        if role not in settings.image_sizes:
+            continue
         size = settings.image_sizes[role]
         crop = role == "primary"
         obs_aug = (

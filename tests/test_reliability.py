@@ -471,10 +471,15 @@ def test_killed_conversion_resumes_to_identical_output(tmp_path):
     proc.wait()
     assert 4 <= len(done) < 16, "the conversion was not killed halfway"
     assert_nothing_published(out)
+    # a write cut off by the kill leaves a *.tmp-* file; make sure one is there
+    open(
+        os.path.join(staging_dir, "bridge_dataset-train.tfrecord-00005.tmp-deadbeef"), "wb"
+    ).close()
     finished = convert_cli(src, out, "--episodes-per-shard", "1")
     assert finished.returncode == 0, finished.stderr
     assert "resumed:" in finished.stdout
     final = os.path.join(out, BRIDGE, "1.0.0")
+    assert sorted(os.listdir(final)) == sorted(os.listdir(ref.path))  # no leftover, nothing missing
     for name in stats.shard_files(ref.path):
         with (
             open(os.path.join(ref.path, name), "rb") as a,
@@ -526,16 +531,18 @@ def test_killed_training_resumes_with_the_same_next_loss(mixed_manifest, tmp_pat
     deadline = time.time() + 300
     while time.time() < deadline and not (ckpt.exists() and any(ckpt.iterdir())):
         time.sleep(0.05)
+    assert proc.poll() is None, "training ended before it could be killed"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     steps = sorted(int(d) for d in os.listdir(run / "checkpoints") if d.isdigit())
-    assert steps and steps[-1] >= 3
+    assert steps and 3 <= steps[-1] < 9, steps  # killed midway, after a finished checkpoint
     resumed = subprocess.run(
         [*base, "--out", str(run), "--steps", "9", "--resume"], capture_output=True, text=True
     )
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     a = {r["step"]: r["loss"] for r in map(json.loads, open(ref / "metrics.jsonl"))}
-    b = {r["step"]: r["loss"] for r in map(json.loads, open(run / "metrics.jsonl"))}
-    assert sorted(b) == list(range(1, 10))
+    rows = [json.loads(line) for line in open(run / "metrics.jsonl")]
+    b = {r["step"]: r["loss"] for r in rows if "loss" in r}
+    assert [r["step"] for r in rows if "loss" in r] == list(range(1, 10))  # each step once
     for step in range(steps[-1] + 1, 10):
         assert a[step] == b[step], step

@@ -221,3 +221,49 @@ def test_finetune_to_a_new_action_space_keeps_the_transformer(
     assert ft.spec.action_dim == 14
     actions_shape = ft.learner.spec.horizon, ft.spec.action_dim
     assert actions_shape == (4, 14)
+
+
+def _primary_only_manifest(mixed_data_dir, tmp_path) -> str:
+    mix = tmp_path / "primary_only.toml"
+    mix.write_text(
+        'name = "primary_only"\n[[datasets]]\nname = "bridge_dataset"\n'
+        "[stream]\nshuffle_buffer = 50\nimage_sizes = {primary = [64, 64]}\n"
+    )
+    path = tmp_path / "primary_only.json"
+    M.write_manifest(M.build_manifest(str(mix), mixed_data_dir), str(path))
+    return str(path)
+
+
+def test_oxe_train_init_adds_a_camera_and_says_what_it_reinitialized(
+    mixed_data_dir, mixed_manifest, tmp_path
+):
+    base = tmp_path / "base"
+    T.train(
+        _primary_only_manifest(mixed_data_dir, tmp_path),
+        str(base),
+        model="dummy",
+        train_cfg=TrainConfig(steps=2, batch_size=2, checkpoint_every=2, **FAST),
+        progress=False,
+    )
+    with Stream(M.load_manifest(_primary_only_manifest(mixed_data_dir, tmp_path))) as s:
+        assert not any("wrist" in k for k in next(s))  # the left-out camera is not streamed
+    cli = [sys.executable, "-m", "oxe_pipeline.cli", "train", mixed_manifest, "--steps", "2"]
+    cli += ["--batch-size", "2", "--warmup", "1", "--checkpoint-every", "2", "--eval-every", "2"]
+    # no --config / --text-encoder: both come from the pretrained run (dummy, hash)
+    ft = subprocess.run(
+        [*cli, "--out", str(tmp_path / "ft"), "--init", str(base)], capture_output=True, text=True
+    )
+    assert ft.returncode == 0, ft.stderr[-2000:]
+    run = json.load(open(tmp_path / "ft" / "run.json"))
+    assert run["model"]["name"] == "dummy" and run["train"]["text_encoder"] == "hash"
+    reinit = run["reinitialized"]
+    assert reinit and all("wrist" in p for p in reinit), reinit  # only the new camera's tokenizers
+    for p in reinit:
+        assert f"re-initialized {p}" in ft.stdout
+    # a size other than the pretrained one cannot keep its transformer: refused, named
+    other = subprocess.run(
+        [*cli, "--out", str(tmp_path / "ft2"), "--init", str(base), "--config", "octo-tiny"],
+        capture_output=True,
+        text=True,
+    )
+    assert other.returncode == 2 and "is a dummy run" in other.stderr
