@@ -15,6 +15,9 @@ def _quiet_libraries() -> None:
     logging.getLogger().setLevel(logging.ERROR)
     for name in ("absl", "apache_beam", "tensorflow", "jax", "orbax"):
         logging.getLogger(name).setLevel(logging.ERROR)
+    # Beam logs a failing DoFn's exception with its traceback before re-raising it; the
+    # conversion's own errors are then reported once, as one line, by _OxeGroup
+    logging.getLogger("apache_beam.runners.common").setLevel(logging.CRITICAL)
     try:
         import absl.logging
 

@@ -25,7 +25,7 @@ import time
 from typing import Any
 
 from oxe_pipeline import images, rlds, schema, staging, stats, tfrecord
-from oxe_pipeline.errors import EpisodeError, OutputError, SourceError
+from oxe_pipeline.errors import EpisodeError, OutputError, SourceError, SpecError
 from standardizers.spec import Standardizer
 
 PLAN_FILE = "plan.json"
@@ -359,7 +359,7 @@ def convert_unit(
             "split": unit.split,
             "episode": f"{unit.split_offset + unit.start}-{unit.split_offset + unit.stop - 1}",
             "field": None,
-            "reason": f"{reason} while writing shard {shard_name} in {staging_dir}; free space and rerun the same command (finished shards are kept)",
+            "reason": f"{reason} while writing shard {shard_name} (split '{unit.split}', episodes {unit.split_offset + unit.start}-{unit.split_offset + unit.stop - 1}, field 'record') in {staging_dir}; free space and rerun the same command (finished shards are kept)",
             "kind": "output",
         }
         _try_write_failure(staging_dir, failure)
@@ -579,7 +579,14 @@ def convert(
     options = options or ConvertOptions()
     t0 = time.time()
     source = rlds.open_source(source_path)
-    std.validate_source(source.step_specs(), source.episode_specs())
+    try:
+        std.validate_source(source.step_specs(), source.episode_specs())
+    except SpecError as exc:
+        splits = ", ".join(source.splits)
+        raise SpecError(
+            f"{exc} [in {source.path}/features.json, so every episode of split(s) {splits}; "
+            "checked before any episode is read]"
+        ) from None
     version = source.version
     where = staging.paths(data_dir, std.name, version)
     if os.path.exists(where["final"]):

@@ -48,6 +48,20 @@ def assert_nothing_published(data_dir: str, name: str = BRIDGE) -> None:
     assert visible == [], f"half-written output visible: {visible}"
 
 
+def assert_clean_failure(out, tmp_path, src, before, *, episode=None, field=None, split="train"):
+    """The corpus contract: exit code 2, a message naming dataset, split, episode and field,
+    nothing published, the source untouched."""
+    err = out.stderr
+    assert out.returncode == 2, err
+    assert f"dataset '{BRIDGE}'" in err and f"split '{split}'" in err, err
+    if episode is not None:
+        assert f"episode {episode}" in err, err
+    if field is not None:
+        assert f"field '{field}'" in err, err
+    assert_nothing_published(str(tmp_path / "out"))
+    assert tree_digest(src) == before, "the source was modified"
+
+
 def convert_cli(src, out, *extra):
     return oxe("convert", BRIDGE, "--src", src, "--out", out, "--no-progress", *extra)
 
@@ -72,14 +86,9 @@ def test_truncated_shard(tmp_path):
         f.truncate(os.path.getsize(shard) - 50)
     before = tree_digest(src)
     out = convert_cli(src, str(tmp_path / "out"))
-    assert out.returncode == 2
-    assert (
-        "split 'train', episode 3" in out.stderr
-        and "field 'record'" in out.stderr
-        and "truncated" in out.stderr
-    )
-    assert_nothing_published(str(tmp_path / "out"))
-    assert tree_digest(src) == before
+    assert_clean_failure(out, tmp_path, src, before, episode=3, field="record")
+    assert "truncated" in out.stderr
+    assert out.stderr.count("\n") == 1 and "Traceback" not in out.stderr  # one clear line
 
 
 def _corrupt_record(src: str, index: int) -> None:
@@ -96,14 +105,10 @@ def _corrupt_record(src: str, index: int) -> None:
 def test_corrupt_record_fails_naming_it(tmp_path):
     src = make_source(tmp_path)
     _corrupt_record(src, 1)
+    before = tree_digest(src)
     out = convert_cli(src, str(tmp_path / "out"))
-    assert (
-        out.returncode == 2
-        and "episode 1" in out.stderr
-        and "CRC" in out.stderr
-        and "field 'record'" in out.stderr
-    )
-    assert_nothing_published(str(tmp_path / "out"))
+    assert_clean_failure(out, tmp_path, src, before, episode=1, field="record")
+    assert "CRC" in out.stderr
 
 
 def test_corrupt_record_skipped_is_reported_and_counted(tmp_path):
@@ -140,9 +145,12 @@ def test_missing_feature(tmp_path):
     path = os.path.join(src, "features.json")
     text = open(path).read().replace('"state"', '"joint_state"')
     open(path, "w").write(text)
+    before = tree_digest(src)
     out = convert_cli(src, str(tmp_path / "out"))
-    assert out.returncode == 2 and "steps/observation/state" in out.stderr and BRIDGE in out.stderr
+    assert out.returncode == 2 and "no feature 'steps/observation/state'" in out.stderr
+    assert BRIDGE in out.stderr and "every episode of split(s) train" in out.stderr
     assert_nothing_published(str(tmp_path / "out"))
+    assert tree_digest(src) == before
 
 
 @pytest.mark.parametrize(
@@ -169,12 +177,12 @@ def test_wrong_dtype_or_shape(tmp_path, edit, message):
     features = json.load(open(path))
     edit(features["featuresDict"]["features"])
     json.dump(features, open(path, "w"))
-    with pytest.raises(SpecError, match=message) as err:
-        convert.convert(
-            registry.get(BRIDGE), src, str(tmp_path / "out"), convert.ConvertOptions(progress=False)
-        )
-    assert BRIDGE in str(err.value) and err.value.exit_code == 2
+    before = tree_digest(src)
+    out = convert_cli(src, str(tmp_path / "out"))
+    assert out.returncode == 2 and message in out.stderr, out.stderr
+    assert BRIDGE in out.stderr and "every episode of split(s) train" in out.stderr, out.stderr
     assert_nothing_published(str(tmp_path / "out"))
+    assert tree_digest(src) == before
 
 
 def _set(path):
@@ -215,20 +223,39 @@ def _with_inf(values):
         ("observation/state", _with_inf, "observation/state", "Inf at step"),
         ("action", _with_nan_in_gripper, "action", "NaN at step 3"),
     ],
-    ids=["nan_proprio_and_action", "inf_proprio", "nan_gripper"],
+    ids=["nan_proprio", "inf_proprio", "nan_gripper"],
 )
 def test_nan_or_inf(tmp_path, path, change, field, words):
     mutate = _set(path)
     mutate.value = change
     src = make_source(tmp_path, mutate=mutate)
+    before = tree_digest(src)
     out = convert_cli(src, str(tmp_path / "out"))
-    assert (
-        out.returncode == 2
-        and "episode 2" in out.stderr
-        and f"field '{field}" in out.stderr
-        and words in out.stderr
-    )
-    assert_nothing_published(str(tmp_path / "out"))
+    assert_clean_failure(out, tmp_path, src, before, episode=2, field=field)
+    assert words in out.stderr
+
+
+@pytest.mark.parametrize(
+    "change, words", [(_with_nan, "NaN at step 3"), (_with_inf, "Inf at step 1")]
+)
+def test_nan_or_inf_in_the_translation(tmp_path, change, words):
+    # bridge relabels dims 0-5 from the state (its raw dims 0-5 are not read), so this case
+    # uses taco_play, whose translation and rotation are read from the raw action itself
+    def mutate(raw, split, index):
+        if index == 2:
+            raw["steps"]["action"]["rel_actions_world"] = change(
+                raw["steps"]["action"]["rel_actions_world"]
+            )
+        return raw
+
+    src = make_source(tmp_path, mutate=mutate, name="taco_play")
+    before = tree_digest(src)
+    out = oxe("convert", "taco_play", "--src", src, "--out", str(tmp_path / "out"), "--no-progress")
+    err = out.stderr
+    assert out.returncode == 2 and "dataset 'taco_play', split 'train', episode 2" in err, err
+    assert "field 'action/rel_actions_world'" in err and words in err, err
+    assert_nothing_published(str(tmp_path / "out"), "taco_play")
+    assert tree_digest(src) == before
 
 
 def test_empty_episode(tmp_path):
@@ -238,13 +265,10 @@ def test_empty_episode(tmp_path):
         return raw
 
     src = make_source(tmp_path, mutate=mutate)
+    before = tree_digest(src)
     out = convert_cli(src, str(tmp_path / "out"))
-    assert (
-        out.returncode == 2
-        and "episode 1" in out.stderr
-        and "no steps" in out.stderr
-        and "field 'steps'" in out.stderr
-    )
+    assert_clean_failure(out, tmp_path, src, before, episode=1, field="steps")
+    assert "no steps" in out.stderr
 
 
 def _empty(v):
@@ -257,9 +281,11 @@ def _empty(v):
 
 def test_single_step_episode(tmp_path):
     src = make_source(tmp_path, episodes=2, length=(1, 1))
+    before = tree_digest(src)
     # bridge relabels actions from the next state: a single step cannot be standardized
     out = convert_cli(src, str(tmp_path / "out"))
-    assert out.returncode == 2 and "episode 0" in out.stderr and "1 step" in out.stderr
+    assert_clean_failure(out, tmp_path, src, before, episode=0, field="steps")
+    assert "1 step" in out.stderr
     # a dataset whose actions stand alone keeps it, with a warning in the report
     taco = samples.generate_dataset(
         "taco_play", str(tmp_path / "raw_taco"), episodes={"train": 2}, length=(1, 1)
@@ -288,13 +314,10 @@ def test_image_that_does_not_decode(tmp_path):
         return raw
 
     src = make_source(tmp_path, mutate=mutate)
+    before = tree_digest(src)
     out = convert_cli(src, str(tmp_path / "out"))
-    assert (
-        out.returncode == 2
-        and "episode 3" in out.stderr
-        and "field 'observation/image_0'" in out.stderr
-        and "step 2" in out.stderr
-    )
+    assert_clean_failure(out, tmp_path, src, before, episode=3, field="observation/image_0")
+    assert "step 2" in out.stderr
 
 
 def test_language_that_is_not_utf8(tmp_path):
@@ -305,13 +328,10 @@ def test_language_that_is_not_utf8(tmp_path):
         return raw
 
     src = make_source(tmp_path, mutate=mutate)
+    before = tree_digest(src)
     out = convert_cli(src, str(tmp_path / "out"))
-    assert (
-        out.returncode == 2
-        and "episode 0" in out.stderr
-        and "field 'language_instruction'" in out.stderr
-        and "UTF-8" in out.stderr
-    )
+    assert_clean_failure(out, tmp_path, src, before, episode=0, field="language_instruction")
+    assert "UTF-8" in out.stderr
 
 
 def test_unknown_dataset_name(tmp_path):
@@ -382,49 +402,76 @@ def test_two_writers_at_once(tmp_path):
     assert first.wait(timeout=120) == 0
 
 
-def test_full_disk(tmp_path, monkeypatch):
+FULL_DISK = """
+import errno, sys
+from oxe_pipeline import cli, rlds
+def no_space(path, records):
+    raise OSError(errno.ENOSPC, "No space left on device", path)
+rlds.write_records_atomically = no_space  # the disk is full from the first shard on
+sys.argv = ["oxe", *sys.argv[1:]]
+cli.main()
+"""
+
+
+def test_full_disk(tmp_path):
     src = make_source(tmp_path)
-    real = rlds.write_records_atomically
-    calls = {"n": 0}
-
-    def failing(path, records):
-        calls["n"] += 1
-        raise OSError(errno.ENOSPC, "No space left on device", path)
-
-    monkeypatch.setattr(rlds, "write_records_atomically", failing)
-    with pytest.raises(
-        OutputError, match="no space left on device while writing shard bridge_dataset-train"
-    ):
-        convert.convert(
-            registry.get(BRIDGE), src, str(tmp_path / "out"), convert.ConvertOptions(progress=False)
-        )
-    assert_nothing_published(str(tmp_path / "out"))
-    monkeypatch.setattr(
-        rlds, "write_records_atomically", real
-    )  # space freed: the same command finishes
-    result = convert.convert(
-        registry.get(BRIDGE), src, str(tmp_path / "out"), convert.ConvertOptions(progress=False)
+    before = tree_digest(src)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            FULL_DISK,
+            "convert",
+            BRIDGE,
+            "--src",
+            src,
+            "--out",
+            str(tmp_path / "out"),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
     )
-    assert result.episodes == {"train": 4}
+    assert out.returncode == 2, out.stderr
+    assert "no space left on device while writing shard bridge_dataset-train" in out.stderr
+    assert "split 'train', episodes 0-3, field 'record'" in out.stderr
+    assert_nothing_published(str(tmp_path / "out"))
+    assert tree_digest(src) == before
+    # space freed: the same command finishes
+    done = convert_cli(src, str(tmp_path / "out"))
+    assert done.returncode == 0, done.stderr
+    assert "train: 4 episodes" in done.stdout or "4 episodes" in done.stdout, done.stdout
 
 
 def test_skip_mode_reports_every_bad_episode_kind(tmp_path):
     def mutate(raw, split, index):
+        obs = raw["steps"]["observation"]
         if index == 1:
-            raw["steps"]["observation"]["state"] = _with_nan(raw["steps"]["observation"]["state"])
+            obs["state"] = _with_nan(obs["state"])
+        if index == 2:
+            obs["image_0"] = [b"not a jpeg", *list(obs["image_0"])[1:]]
+        if index == 4:
+            n = len(raw["steps"]["language_instruction"])
+            raw["steps"]["language_instruction"] = [b"\xff\xfe"] * n
+        if index == 5:
+            raw["steps"] = {k: _empty(v) for k, v in raw["steps"].items()}
         return raw
 
-    src = make_source(tmp_path, mutate=mutate)
-    result = convert.convert(
-        registry.get(BRIDGE),
-        src,
-        str(tmp_path / "out"),
-        convert.ConvertOptions(progress=False, on_bad_episode="skip"),
-    )
-    assert result.episodes == {"train": 3} and [
-        s["episode"].split(" ")[0] for s in result.skipped
-    ] == ["1"]
-    assert result.skipped[0]["field"] == "observation/state"
+    src = make_source(tmp_path, mutate=mutate, episodes=6)
+    out = convert_cli(src, str(tmp_path / "out"), "--on-bad-episode", "skip")
+    assert out.returncode == 0, out.stderr
+    path = tmp_path / "out" / BRIDGE / "1.0.0"
+    report = json.load(open(path / "bad_episodes.json"))
+    got = {(e["episode"].split(" ")[0], e["field"]) for e in report["episodes"]}
+    assert got == {
+        ("1", "observation/state"),
+        ("2", "observation/image_0"),
+        ("4", "language_instruction"),
+        ("5", "steps"),
+    }
+    assert all(e["dataset"] == BRIDGE and e["reason"] for e in report["episodes"])
+    st, _ = stats.load_statistics(str(path))
+    assert st["num_skipped"] == 4 and st["num_trajectories"] == 2
 
 
 # -------------------------------------------------------------------------------- resume
