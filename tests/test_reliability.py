@@ -5,7 +5,6 @@ no output a reader could take for a finished dataset, and an untouched source. W
 ``--on-bad-episode skip`` the bad episodes are reported in bad_episodes.json and counted.
 """
 
-import errno
 import hashlib
 import json
 import os
@@ -17,8 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from oxe_pipeline import convert, rlds, samples, stats
-from oxe_pipeline.errors import OutputError, SpecError
+from oxe_pipeline import convert, samples, stats
 from standardizers import registry
 
 BRIDGE = "bridge_dataset"
