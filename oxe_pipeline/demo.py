@@ -143,14 +143,15 @@ def run_demo(
         os.path.join(d["plots"], "mixture_shares.png"),
         title="demo mixture: sampling shares",
     )
-    unaligned = {
-        n: stats.load_statistics(
-            os.path.join(d["std_unaligned"], n, _version(d["std_unaligned"], n))
-        )[0]
-        for n in DEMO_DATASETS
-    }
     _plot_before_after(
-        unaligned, dataset_stats, os.path.join(d["plots"], "actions_before_after.png")
+        {
+            n: (
+                raw_action_columns(raw[n], registry.get(n)),
+                standardized_actions(os.path.join(d["std"], n, _version(d["std"], n))),
+            )
+            for n in DEMO_DATASETS
+        },
+        os.path.join(d["plots"], "actions_before_after.png"),
     )
     real_stats = None
     if real:
@@ -399,6 +400,10 @@ def _summary(scores: dict[str, list], baseline: dict) -> dict[str, Any]:
         > u["gripper_accuracy"]["mean"],
         "beats_mean_action_on_gripper": c["gripper_accuracy"]["mean"] - spread_acc
         > b["gripper_accuracy"]["mean"],
+        # alignment only touches the gripper, so the two trained runs should move alike
+        "motion_error_vs_unaligned": c["action_mse"]["mean"] - u["action_mse"]["mean"],
+        "motion_error_within_spread": abs(c["action_mse"]["mean"] - u["action_mse"]["mean"])
+        <= c["action_mse"]["spread"] + u["action_mse"]["spread"],
     }
     return out
 
@@ -425,24 +430,77 @@ def _print_summary(s: dict) -> None:
         )
 
 
-def _plot_before_after(before: dict, after: dict, path: str) -> None:
-    from oxe_pipeline.plots import _plt, _save
+def _episodes(path: str, limit: int):
+    from oxe_pipeline import rlds
+
+    source = rlds.open_source(path)
+    parser = rlds.EpisodeParser(source.features)
+    n = 0
+    for shard in source.shards[source.splits[0]]:
+        for record in rlds.read_records(shard.path):
+            yield parser.parse(record)
+            n += 1
+            if n >= limit:
+                return
+
+
+def raw_action_columns(source_path: str, std, limit: int = 40) -> dict[str, np.ndarray]:
+    """The raw actions of a source dataset as stored, no image decoded: {label: values [N]} for
+    every float component under ``action`` (e.g. ``world_vector[0]``), plus ``raw gripper``:
+    the signal the standardizer's gripper rule reads."""
+    from standardizers import expr
+
+    grip = next((p for _, p, _ in std.action.parts if hasattr(p, "rule")), None)
+    cols: dict[str, list] = {}
+    for ep in _episodes(source_path, limit):
+        steps = ep["steps"]
+        for key in sorted(steps):
+            v = np.asarray(steps[key])
+            if not (key == "action" or key.startswith("action/")) or v.dtype.kind != "f":
+                continue
+            v = v.reshape(len(v), -1)
+            short = key.split("/")[-1]
+            for j in range(v.shape[1]):
+                cols.setdefault(f"{short}[{j}]" if v.shape[1] > 1 else short, []).append(v[:, j])
+        if grip is not None and grip.source:
+            length = len(next(iter(steps.values())))
+            ctx = expr.EvalContext(steps, ep["episode_metadata"], length)
+            cols.setdefault("raw gripper", []).append(
+                expr.parse(grip.source).evaluate(ctx).reshape(-1)
+            )
+    return {k: np.concatenate(v) for k, v in cols.items()}
+
+
+def standardized_actions(path: str, limit: int = 40) -> np.ndarray:
+    """The standardized actions [N, 7] of a converted dataset."""
+    return np.concatenate([ep["steps"]["action"] for ep in _episodes(path, limit)])
+
+
+def _plot_before_after(data: dict[str, tuple[dict, np.ndarray]], path: str) -> None:
+    """Per dataset (rows): raw action components as stored, the standardized 7-D action, and
+    the gripper before and after its rule."""
+    from oxe_pipeline.plots import ACTION_LABELS, _plt, _save
 
     plt = _plt()
-    dims = [(0, "dx"), (2, "dz"), (6, "gripper")]
-    fig, axes = plt.subplots(2, len(dims), figsize=(12, 6))
-    for row, (label, data) in enumerate(
-        (("gripper as stored (no alignment)", before), ("standardized", after))
-    ):
-        for j, (dim, name) in enumerate(dims):
-            ax = axes[row, j]
-            for ds, st in data.items():
-                h = st["histograms"]["action"][dim]
-                edges, counts = np.asarray(h["edges"]), np.asarray(h["counts"], float)
-                ax.step(edges[:-1], counts / counts.sum(), where="post", label=ds)
-            ax.set_title(f"{label}: {name}", fontsize=9)
-            ax.tick_params(labelsize=7)
-    axes[0, -1].legend(fontsize=7)
+    fig, axes = plt.subplots(len(data), 3, figsize=(15, 3.2 * len(data)), squeeze=False)
+    for row, (name, (raw, std)) in enumerate(data.items()):
+        labels = [k for k in raw if k != "raw gripper"]
+        ax = axes[row, 0]
+        ax.boxplot([raw[k] for k in labels], showfliers=False)
+        ax.set_xticks(range(1, len(labels) + 1), labels, rotation=60, fontsize=6)
+        ax.set_title(f"{name}: raw action as stored", fontsize=9)
+        ax = axes[row, 1]
+        ax.boxplot([std[:, j] for j in range(std.shape[1])], showfliers=False)
+        ax.set_xticks(range(1, std.shape[1] + 1), ACTION_LABELS[: std.shape[1]], fontsize=7)
+        ax.set_title(f"{name}: standardized", fontsize=9)
+        ax = axes[row, 2]
+        if "raw gripper" in raw:
+            ax.hist(raw["raw gripper"], bins=30, alpha=0.6, label="raw signal")
+        ax.hist(std[:, -1], bins=30, alpha=0.6, label="standardized (1 = open)")
+        ax.set_title(f"{name}: gripper", fontsize=9)
+        ax.legend(fontsize=7)
+        for a in axes[row]:
+            a.tick_params(labelsize=7)
     fig.tight_layout()
     _save(fig, path)
 
@@ -526,7 +584,7 @@ def write_report(out_dir: str, r: dict[str, Any]) -> str:
     lines += [
         "",
         "Action histograms per dataset, with the gripper as each dataset stores it and after standardization "
-        "(translation is unchanged; the gripper conventions only agree after alignment):",
+        "(left: the raw action components as each dataset stores them; middle: the standardized 7-D action; right: the raw gripper signal and the standardized gripper, 1 = open):",
         "",
         "![actions](plots/actions_before_after.png)",
         "",
@@ -590,6 +648,15 @@ def write_report(out_dir: str, r: dict[str, Any]) -> str:
         f"- curated beats the mean-action baseline on action error: **{'yes' if v['beats_mean_action_on_error'] else 'no'}**",
         f"- curated beats the unaligned-gripper run on gripper accuracy: **{'yes' if v['beats_unaligned_on_gripper'] else 'no'}**",
         f"- curated beats the mean-action baseline on gripper accuracy: **{'yes' if v['beats_mean_action_on_gripper'] else 'no'}**",
+        "",
+        "Gripper alignment changes only the gripper dimension, so on translation and rotation the "
+        "curated and unaligned runs should be alike: their action errors differ by "
+        f"{v['motion_error_vs_unaligned']:+.3f}, "
+        + (
+            "within the seeds' spread."
+            if v["motion_error_within_spread"]
+            else "more than the seeds' spread (more training steps would settle it)."
+        ),
         "",
     ]
     if "real bridge_dataset" in r["statistics"]:

@@ -172,3 +172,48 @@ def test_source_that_does_not_fit_the_standardizer(generated_bridge, copy_of):
             os.path.join(path, "..", "out"),
             convert.ConvertOptions(progress=False),
         )
+
+
+BRIDGE = "bridge_dataset"
+
+
+def test_beam_options_pass_through_to_the_runner(tmp_path):
+    """--direct_running_mode / --direct_num_workers reach Beam: two worker processes write the
+    same shards, byte for byte, as the default in-process runner."""
+    from oxe_pipeline import samples
+
+    src = samples.generate_dataset(BRIDGE, str(tmp_path / "raw"), episodes={"train": 4})
+    outs = {}
+    for label, extra in (
+        ("default", []),
+        ("multi", ["--direct_running_mode=multi_processing", "--direct_num_workers=2"]),
+    ):
+        out = tmp_path / label
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "oxe_pipeline.cli",
+                "convert",
+                BRIDGE,
+                "--src",
+                src,
+                "--out",
+                str(out),
+                "--no-progress",
+                "--episodes-per-shard",
+                "2",
+                *extra,
+            ],
+            capture_output=True,
+            text=True,
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        outs[label] = out / BRIDGE / "1.0.0"
+    assert "multi_processing" in proc.stderr  # Beam's workers log the options they were given
+    shards = sorted(f for f in os.listdir(outs["default"]) if ".tfrecord-" in f)
+    assert len(shards) == 2 and shards == sorted(
+        f for f in os.listdir(outs["multi"]) if ".tfrecord-" in f
+    )
+    for name in shards:
+        assert (outs["default"] / name).read_bytes() == (outs["multi"] / name).read_bytes(), name

@@ -1,5 +1,6 @@
 """A shortened `oxe demo` end to end (few episodes, a dummy model, few steps), so CI keeps the
-main job working. The full demo (`make demo`) uses octo-tiny and fits 15 minutes."""
+main job working. The full demo (`make demo`) picks octo-tiny or octo-mini to fit its
+15-minute budget."""
 
 import json
 import os
