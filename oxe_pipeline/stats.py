@@ -133,14 +133,20 @@ class StatsAccumulator:
 
 
 def _moments(x: np.ndarray) -> dict[str, list[float]]:
+    """Per-dimension moments of x [N, D]. Quantiles are written twice: Octo's report and configs
+    say q01/q99, its code (get_dataset_statistics, BOUNDS normalization) reads p01/p99."""
     x64 = x.astype(np.float64)
+    q01 = np.quantile(x64, 0.01, axis=0, method="linear").tolist()
+    q99 = np.quantile(x64, 0.99, axis=0, method="linear").tolist()
     return {
         "mean": x64.mean(0).tolist(),
         "std": x64.std(0).tolist(),
         "min": x64.min(0).tolist(),
         "max": x64.max(0).tolist(),
-        "q01": np.quantile(x64, 0.01, axis=0, method="linear").tolist(),
-        "q99": np.quantile(x64, 0.99, axis=0, method="linear").tolist(),
+        "q01": q01,
+        "q99": q99,
+        "p01": q01,
+        "p99": q99,
     }
 
 

@@ -61,3 +61,49 @@ def test_sample_converts_and_plain_tfds_reads_it(name, tmp_path):
         assert steps[0]["observation"]["image_primary"].shape == (256, 256, 3)
         if not meta["has_image_wrist"]:
             assert steps[0]["observation"]["image_wrist"].max() == 0  # padding is black
+
+
+def _facts_table() -> dict[str, dict[str, str]]:
+    """Rows of the magic-soup table in shared/reference/oxe_standardization_facts.md (Octo's
+    configs, read independently of our registry): dataset -> {primary, secondary, wrist,
+    language}."""
+    import os
+
+    from oxe_pipeline import paths
+
+    base = paths.shared_dir()
+    path = os.path.join(base or "", "reference", "oxe_standardization_facts.md")
+    if base is None or not os.path.exists(path):
+        pytest.skip("../shared/reference/oxe_standardization_facts.md is not on this machine")
+    rows = {}
+    for line in open(path, encoding="utf-8"):
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 10 and cells[0].isdigit():
+            name = cells[1].split(" ")[0]
+            rows[name] = dict(zip(("primary", "secondary", "wrist"), cells[2:5], strict=True))
+            rows[name]["language"] = cells[9]
+    return rows
+
+
+def _camera_key(cell: str) -> str | None:
+    return None if cell.startswith(("–", "**–")) else f"observation/{cell}"
+
+
+def _language_key(cell: str) -> str | None:
+    if "blanked" in cell:
+        return None
+    if cell.startswith("observation."):
+        return "observation/" + cell.split(":")[0].removeprefix("observation.")
+    return "language_instruction"  # "raw" / "step-level language_instruction (raw)"
+
+
+def test_cameras_and_language_match_octos_published_configs():
+    facts = _facts_table()
+    assert sorted(facts) == OCTO_25
+    for name, row in facts.items():
+        std = registry.get(name)
+        for role in ("primary", "wrist"):
+            assert getattr(std.cameras, role) == _camera_key(row[role]), (name, role)
+        if std.cameras.secondary is not None:
+            assert std.cameras.secondary == _camera_key(row["secondary"]), name
+        assert std.language_key == _language_key(row["language"]), name

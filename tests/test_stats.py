@@ -38,6 +38,7 @@ def test_bridge_statistics_match_numpy_on_the_source(converted_real_bridge, real
     np.testing.assert_allclose(st["action"]["min"], a.min(0), atol=1e-6)
     np.testing.assert_allclose(st["action"]["max"], a.max(0), atol=1e-6)
     np.testing.assert_allclose(st["action"]["q01"], np.quantile(a, 0.01, axis=0), atol=1e-6)
+    assert st["action"]["p01"] == st["action"]["q01"] and st["action"]["p99"] == st["action"]["q99"]
     np.testing.assert_allclose(st["action"]["q99"], np.quantile(a, 0.99, axis=0), atol=1e-6)
     assert st["num_transitions"] == len(a) == 225 and st["num_trajectories"] == 25
     assert st["action"]["mask"] == [True] * 6 + [False]

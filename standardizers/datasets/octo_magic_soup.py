@@ -75,7 +75,11 @@ BRIDGE_DATASET = Standardizer(
     sources=_sources("3 bridge_dataset") + ("shared/data/bridge_dataset/1.0.0/features.json",),
     notes=(
         "Rotation deltas are wrapped to [-pi, pi) (Octo does not wrap; it matters only when yaw "
-        "crosses +-pi). The last step of each episode is dropped because it has no successor state."
+        "crosses +-pi). The last step of each episode is dropped because it has no successor state. "
+        "Gripper binarize differs from Octo in two edge cases: in-between values at the very end "
+        "of an episode take the last decisive value (Octo keeps the raw in-between value, which "
+        "is not a valid absolute gripper), and an episode with no decisive value at all is "
+        "thresholded at 0.5."
     ),
 )
 
