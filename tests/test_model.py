@@ -98,3 +98,89 @@ def test_diffusion_loss_is_masked():
         lambda x, k: jnp.full_like(x, 100.0), actions, mask, jax.random.PRNGKey(0), s, 20
     )
     assert float(loss) == 0.0  # nothing counts when everything is padding
+
+
+SMALL = ModelSpec((("primary", (32, 32)), ("wrist", (32, 32))), 2, 4, 7, 16)
+
+
+@pytest.fixture(scope="module")
+def readouts():
+    """f(inputs, params=None) -> readout embeddings [B, W, D] of a random 2-layer model (two
+    layers, so a forbidden path through an intermediate token would show)."""
+    model = Octo(model_config("dummy", layers=2), SMALL)
+    rng = np.random.default_rng(0)
+    base = {k: np.array(v) for k, v in dummy_inputs(SMALL, batch=2).items()}
+    for k in base:
+        if "image" in k and "pad_mask" not in k:
+            base[k] = rng.integers(0, 255, base[k].shape, dtype=np.uint8)
+    base["task/language_embedding"] = rng.normal(size=(2, 16)).astype(np.float32)
+    params = model.init(
+        jax.random.PRNGKey(0), base, jnp.zeros((2, 2, 28)), jnp.zeros((2, 2), jnp.int32)
+    )["params"]
+    embed = jax.jit(lambda p, x: model.apply({"params": p}, x, method=Octo.embed))
+
+    def f(changes=None, p=None):
+        return np.asarray(embed(p or params, {**base, **(changes or {})}))
+
+    f.base, f.params, f.rng = base, params, rng
+    return f
+
+
+def _noise(f, key, t=None):
+    x = f.base[key].copy()
+    new = f.rng.integers(0, 255, x.shape, dtype=np.uint8)
+    if t is None:
+        return new
+    x[:, t] = new[:, t]
+    return x
+
+
+def _same(a, b):
+    return np.allclose(a, b, atol=1e-6)
+
+
+def test_readouts_see_only_the_present_and_the_past(readouts):
+    ref = readouts()
+    out = readouts({"observation/image_primary": _noise(readouts, "observation/image_primary", 1)})
+    assert _same(out[:, 0], ref[:, 0]) and not _same(out[:, 1], ref[:, 1])
+    out = readouts({"observation/image_wrist": _noise(readouts, "observation/image_wrist", 0)})
+    assert not _same(out[:, 0], ref[:, 0]) and not _same(out[:, 1], ref[:, 1])
+
+
+def test_nothing_attends_to_readouts(readouts):
+    p = jax.tree_util.tree_map(lambda x: x, readouts.params)
+    p["readout_tokens"] = p["readout_tokens"].at[1].add(5.0)  # change the second readout token
+    ref, out = readouts(), readouts(p=p)
+    assert _same(out[:, 0], ref[:, 0])  # not seen by readout 0, nor by any token readout 0 sees
+    assert not _same(out[:, 1], ref[:, 1])  # (it does see itself)
+
+
+@pytest.mark.parametrize(
+    "masked, key, t",
+    [
+        (
+            {"observation/pad_mask_dict/image_wrist": np.zeros((2, 2), bool)},
+            "observation/image_wrist",
+            None,
+        ),
+        ({"task/pad_mask_dict/image_primary": np.zeros(2, bool)}, "task/image_primary", None),
+        (
+            {"observation/timestep_pad_mask": np.array([[False, True]] * 2)},
+            "observation/image_primary",
+            0,
+        ),
+        (
+            {"task/pad_mask_dict/language_instruction": np.zeros(2, bool)},
+            "task/language_embedding",
+            None,
+        ),
+    ],
+    ids=["missing_camera", "missing_goal_image", "padded_history_step", "missing_language"],
+)
+def test_padding_has_no_effect(readouts, masked, key, t):
+    if key == "task/language_embedding":
+        changed = readouts.rng.normal(size=(2, 16)).astype(np.float32)
+    else:
+        changed = _noise(readouts, key, t)
+    assert not _same(readouts({key: changed}), readouts())  # unmasked, the input matters ...
+    assert _same(readouts({**masked, key: changed}), readouts(masked))  # ... masked, it does not
