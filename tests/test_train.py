@@ -267,3 +267,62 @@ def test_oxe_train_init_adds_a_camera_and_says_what_it_reinitialized(
         text=True,
     )
     assert other.returncode == 2 and "is a dummy run" in other.stderr
+
+
+def test_sample_actions_after_overfitting_returns_the_recorded_actions_in_robot_units(tmp_path):
+    """Train a dummy policy on one short episode until it memorizes it, then ask the inference
+    API for actions on that episode's observations: they come back in taco_play's own units,
+    close to what was recorded."""
+    from oxe_pipeline import convert, samples, trajectory
+    from standardizers import registry
+
+    src = samples.generate_dataset(
+        "taco_play", str(tmp_path / "raw"), episodes={"train": 1}, length=(12, 12)
+    )
+    opts = convert.ConvertOptions(progress=False, image_size=(32, 32), wrist_size=(32, 32))
+    convert.convert(registry.get("taco_play"), src, str(tmp_path / "std"), opts)
+    mix = tmp_path / "one.toml"
+    mix.write_text(
+        'name = "one"\n[[datasets]]\nname = "taco_play"\n[stream]\nshuffle_buffer = 12\n'
+        "holdout_fraction = 0.0\naugment = false\nimage_sizes = {primary = [32, 32], wrist = [32, 32]}\n"
+    )
+    m = tmp_path / "m.json"
+    M.write_manifest(M.build_manifest(str(mix), str(tmp_path / "std")), str(m))
+    run = tmp_path / "run"
+    cfg = TrainConfig(
+        steps=500,
+        batch_size=12,
+        learning_rate=3e-3,
+        warmup_steps=20,
+        weight_decay=0.0,
+        checkpoint_every=500,
+        eval_every=1000,
+        eval_batches=0,
+        log_every=50,
+        text_encoder="hash",
+    )
+    T.train(str(m), str(run), model="dummy", train_cfg=cfg, progress=False)
+
+    manifest = M.load_manifest(str(m))
+    with Stream(manifest, batch_size=12) as s:
+        b = next(s)
+    policy = OctoPolicy.load(str(run))
+    obs = {k.removeprefix("observation/"): v for k, v in b.items() if k.startswith("observation/")}
+    obs = {k: v for k, v in obs.items() if k.startswith("image_") or k == "timestep_pad_mask"}
+    task = {
+        "language_instruction": list(b["task/language_instruction"]),
+        "image_primary": b["task/image_primary"],
+        "image_wrist": b["task/image_wrist"],
+    }
+    got = policy.sample_actions(obs, task, dataset_name="taco_play", num_samples=8)
+    st = manifest["datasets"][0]["statistics"]["action"]
+    valid = b["action_pad_mask"][:, -1, :, 0]
+    recorded = trajectory.unnormalize(
+        b["action"][:, -1][valid], st, manifest["stream"]["normalization"], st["mask"]
+    )
+    motion = slice(0, 6)
+    err = np.mean((got[valid][:, motion] - recorded[:, motion]) ** 2, axis=0)
+    spread = np.var(recorded[:, motion], axis=0) + 1e-12
+    moving = np.array(st["std"][:6]) > 1e-6
+    assert (err[moving] < 0.25 * spread[moving]).all(), (err, spread)
+    assert np.mean((got[valid][:, 6] > 0.5) == (recorded[:, 6] > 0.5)) > 0.9
