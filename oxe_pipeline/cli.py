@@ -109,6 +109,11 @@ def _parse_size(value: str | None) -> tuple[int, int] | None:
     help="DEBUG: keep the raw gripper value instead of the dataset's gripper rule.",
 )
 @click.option(
+    "--no-episode-filter",
+    is_flag=True,
+    help="Keep the episodes the standardizer's filter leaves out (e.g. kuka's failed grasps).",
+)
+@click.option(
     "--runner",
     default="DirectRunner",
     show_default=True,
@@ -131,6 +136,7 @@ def convert(
     overwrite,
     on_bad_episode,
     no_gripper_alignment,
+    no_episode_filter,
     runner,
     no_progress,
 ):
@@ -148,6 +154,7 @@ def convert(
         overwrite=overwrite,
         align_gripper=not no_gripper_alignment,
         on_bad_episode=on_bad_episode,
+        episode_filter=not no_episode_filter,
         runner=runner,
         pipeline_args=tuple(ctx.args),
         progress=not no_progress,
@@ -196,6 +203,12 @@ def _print_conversion(result) -> None:
     if len(result.warnings) > 5:
         click.secho(
             f"  ... {len(result.warnings) - 5} more warnings in oxe_conversion.json", fg="yellow"
+        )
+    if result.filtered:
+        field = result.filtered[0]["field"]
+        click.echo(
+            f"  left out {len(result.filtered)} episode(s) whose {field} is false (the "
+            "standardizer's filter; listed in oxe_conversion.json, --no-episode-filter keeps them)"
         )
     if result.skipped:
         click.secho(

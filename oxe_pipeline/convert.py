@@ -40,7 +40,8 @@ class ConvertOptions:
     keep_image_size: keep each mapped camera's source size; align_gripper=False keeps the raw
     gripper value (a debugging option); include_secondary: also write a mapped secondary camera;
     on_bad_episode: "fail" or "skip" (skipped episodes are
-    reported in bad_episodes.json and counted)."""
+    reported in bad_episodes.json and counted); episode_filter=False keeps the episodes a
+    standardizer's ``keep_episode_if`` would leave out (e.g. kuka's failed grasps)."""
 
     image_size: tuple[int, int] | None = None
     wrist_size: tuple[int, int] | None = None
@@ -51,6 +52,7 @@ class ConvertOptions:
     overwrite: bool = False
     align_gripper: bool = True
     on_bad_episode: str = "fail"
+    episode_filter: bool = True
     runner: str = "DirectRunner"
     pipeline_args: tuple[str, ...] = ()
     progress: bool = True
@@ -66,6 +68,7 @@ class ConvertOptions:
             "episodes_per_shard": self.episodes_per_shard,
             "align_gripper": self.align_gripper,
             "on_bad_episode": self.on_bad_episode,
+            "episode_filter": self.episode_filter,
         }
 
 
@@ -165,6 +168,15 @@ def source_episode_id(metadata: dict[str, Any], split: str, index: int) -> str:
     return "#".join(parts) if parts else f"{split}/{index}"
 
 
+class EpisodeFiltered(Exception):
+    """An episode the standardizer's ``keep_episode_if`` leaves out: counted, listed, not an
+    error. Carries {dataset, split, episode, field}."""
+
+    def __init__(self, where: dict[str, str]):
+        super().__init__(where)
+        self.where = where
+
+
 class EpisodeConverter:
     """Raw serialized episode -> standard serialized episode, for one (standardizer, source).
 
@@ -203,6 +215,11 @@ class EpisodeConverter:
         raw = self._parser.parse(record)
         episode_id = source_episode_id(raw["episode_metadata"], split, index)
         label = f"{index} ({episode_id})"
+        keep = self.std.keep_episode_if
+        if keep and not bool(raw["episode_metadata"].get(keep, True)):
+            raise EpisodeFiltered(
+                {"dataset": self.std.name, "split": split, "episode": label, "field": keep}
+            )
         std = self.std.standardize(
             raw,
             split=split,
@@ -303,6 +320,7 @@ def convert_unit(
     if done is not None:
         return done
     skipped: list[dict] = []
+    filtered: list[dict] = []
     warnings: list[dict] = []
     records: list[bytes] = []
     steps = 0
@@ -335,6 +353,9 @@ def convert_unit(
                     std["images"].get("primary") is not None,
                     std["images"].get("wrist") is not None,
                 )
+            except EpisodeFiltered as exc:
+                filtered.append(exc.where)
+                acc.num_filtered += 1
             except EpisodeError as exc:
                 if not skip:
                     raise
@@ -375,6 +396,7 @@ def convert_unit(
         "sha256": _sha256(path),
         "episodes_read": unit.num_episodes,
         "skipped": skipped,
+        "filtered": filtered,
         "warnings": warnings,
     }
     rlds.write_json_atomically(_marker_path(staging_dir, shard_name), marker)
@@ -506,6 +528,7 @@ class ConversionResult:
     seconds: float
     layout: schema.StandardLayout
     warnings: list[dict] = dataclasses.field(default_factory=list)
+    filtered: list[dict] = dataclasses.field(default_factory=list)
 
 
 class _Progress:
@@ -577,6 +600,8 @@ def convert(
     interrupted run of the same command; publishes atomically. Raises OxeError subclasses with
     messages that name the dataset, split, episode and field."""
     options = options or ConvertOptions()
+    if not options.episode_filter and std.keep_episode_if:
+        std = dataclasses.replace(std, keep_episode_if=None)
     t0 = time.time()
     source = rlds.open_source(source_path)
     try:
@@ -749,6 +774,7 @@ def _finalize(
 ) -> ConversionResult:
     split_shards: dict[str, list[tuple[int, int]]] = {}
     skipped: list[dict] = []
+    filtered: list[dict] = []
     warnings: list[dict] = []
     episodes: dict[str, int] = {}
     steps: dict[str, int] = {}
@@ -759,6 +785,7 @@ def _finalize(
         episodes[unit.split] = episodes.get(unit.split, 0) + marker["num_examples"]
         steps[unit.split] = steps.get(unit.split, 0) + marker["num_steps"]
         skipped.extend(marker["skipped"])
+        filtered.extend(marker.get("filtered", []))
         warnings.extend(marker.get("warnings", []))
     features = schema.standard_features(layout)
     cameras = ", ".join(f"{r} <- {getattr(std.cameras, r) or 'padding'}" for r in layout.cameras)
@@ -795,6 +822,9 @@ def _finalize(
         "episodes": episodes,
         "steps": steps,
         "num_skipped": len(skipped),
+        "episode_filter": std.keep_episode_if,
+        "num_filtered": len(filtered),
+        "filtered": filtered,
         "warnings": warnings,
         "shards": {m["shard"]: m["sha256"] for m in markers},
         "schema_version": schema.SCHEMA_VERSION,
@@ -832,5 +862,15 @@ def _finalize(
             os.remove(os.path.join(staging_dir, name))
     staging.publish(staging_dir, where["final"], overwrite=options.overwrite)
     return ConversionResult(
-        where["final"], std.name, source.version, episodes, steps, skipped, 0, 0.0, layout, warnings
+        where["final"],
+        std.name,
+        source.version,
+        episodes,
+        steps,
+        skipped,
+        0,
+        0.0,
+        layout,
+        warnings,
+        filtered,
     )

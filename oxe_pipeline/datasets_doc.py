@@ -43,8 +43,11 @@ def dataset_rows() -> list[dict[str, Any]]:
                         n: (str(p) if isinstance(p, Gripper) else p)
                         for n, p, _ in entry.action.parts
                     },
+                    "drop_first_step": entry.drop_first_step,
                     "drop_last_step": entry.drop_last_step,
                     "subsample": entry.subsample,
+                    "keep_episode_if": entry.keep_episode_if,
+                    "depth": dict(entry.depth),
                     "sources": list(entry.sources),
                     "notes": entry.notes,
                 }
@@ -133,8 +136,18 @@ def markdown(rows: list[dict[str, Any]]) -> str:
             out.append(
                 f"- language: `{r['language']}`" if r["language"] else "- language: none (blank)"
             )
+            if r["drop_first_step"]:
+                out.append("- the first step of each episode is dropped")
             if r["drop_last_step"]:
                 out.append("- the last step of each episode is dropped")
+            if r["keep_episode_if"]:
+                out.append(
+                    f"- only episodes whose `{r['keep_episode_if']}` is true are kept "
+                    "(the others are counted as `num_filtered`)"
+                )
+            if r["depth"]:
+                depth = ", ".join(f"{k} `{v}`" for k, v in r["depth"].items())
+                out.append(f"- depth (recorded here, not converted): {depth}")
             if r["subsample"] > 1:
                 out.append(f"- subsampled: every {r['subsample']}th step")
             if r["notes"]:

@@ -46,6 +46,7 @@ class StatsAccumulator:
     primary_episodes: int = 0
     wrist_episodes: int = 0
     num_skipped: int = 0
+    num_filtered: int = 0
     action_encoding: str | None = None
 
     def add_episode(
@@ -73,6 +74,7 @@ class StatsAccumulator:
         self.primary_episodes += other.primary_episodes
         self.wrist_episodes += other.wrist_episodes
         self.num_skipped += other.num_skipped
+        self.num_filtered += other.num_filtered
         self.action_encoding = self.action_encoding or other.action_encoding
         return self
 
@@ -86,7 +88,11 @@ class StatsAccumulator:
     def finalize(self) -> dict[str, Any]:
         """The statistics dict (see module docstring)."""
         n_traj = len(self.lengths)
-        out: dict[str, Any] = {"num_trajectories": n_traj, "num_skipped": self.num_skipped}
+        out: dict[str, Any] = {
+            "num_trajectories": n_traj,
+            "num_skipped": self.num_skipped,
+            "num_filtered": self.num_filtered,
+        }
         if n_traj == 0:
             out.update({"num_transitions": 0})
             return out
@@ -198,6 +204,10 @@ def accumulate_split(path: str, split: str) -> StatsAccumulator:
     bad = os.path.join(path, "bad_episodes.json")
     if os.path.exists(bad):
         acc.num_skipped = sum(1 for e in rlds.read_json(bad)["episodes"] if e.get("split") == split)
+    conversion = os.path.join(path, "oxe_conversion.json")
+    if os.path.exists(conversion):
+        filtered = rlds.read_json(conversion).get("filtered", [])
+        acc.num_filtered = sum(1 for e in filtered if e.get("split") == split)
     return acc
 
 

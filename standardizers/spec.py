@@ -103,7 +103,11 @@ class Standardizer:
     None (blank); drop_last_step: the last step has no successor (relabelling from state);
     subsample: keep every k-th step (e.g. 50 Hz ALOHA -> 10 Hz), applied before anything else;
     drop_first_step: the first step is not a real transition (e.g. an all-zero action);
-    sources: where each convention comes from; notes: what a curator should know.
+    keep_episode_if: a boolean episode-metadata field (e.g. ``episode_metadata/success``);
+    episodes where it is false are left out of the output and counted (``num_filtered``);
+    depth: role -> raw depth key, recorded for the datasheet (the standard schema carries no
+    depth, as Octo's pretraining loads none); sources: where each convention comes from;
+    notes: what a curator should know.
     """
 
     name: str
@@ -117,6 +121,7 @@ class Standardizer:
     drop_last_step: bool = False
     subsample: int = 1
     drop_first_step: bool = False
+    keep_episode_if: str | None = None
     depth: dict[str, str] = dataclasses.field(default_factory=dict)
     notes: str = ""
 
@@ -184,6 +189,15 @@ class Standardizer:
         """Check every feature this standardizer reads exists in the source with a fitting
         dtype and shape. Raises SpecError naming the field; runs before any conversion work."""
         self.check_definition()
+        if self.keep_episode_if:
+            spec = episode_specs.get(self.keep_episode_if)
+            if spec is None or spec.dtype != "bool":
+                found = "missing" if spec is None else f"{spec.dtype}, not bool"
+                raise SpecError(
+                    f"{self.name}: keep_episode_if reads the episode field "
+                    f"'{self.keep_episode_if}', which is {found}; pass --no-episode-filter to "
+                    "keep every episode"
+                )
         widths = {p: E.feature_width(s.shape) for p, s in step_specs.items()}
         widths.update({p: E.feature_width(s.shape) for p, s in episode_specs.items()})
         for part, e in self.expressions().items():

@@ -53,6 +53,7 @@ TOP_KEYS = {
     "language",
     "drop_first_step",
     "drop_last_step",
+    "keep_episode_if",
     "subsample",
     "depth",
 }
@@ -134,6 +135,7 @@ def standardizer_from_dict(data: Any, origin: str = "spec") -> Standardizer:
         language=language,
         sources=tuple(str(s) for s in sources),
         drop_first_step=bool(data.get("drop_first_step", False)),
+        keep_episode_if=data.get("keep_episode_if"),
         drop_last_step=bool(data.get("drop_last_step", False)),
         subsample=int(data.get("subsample", 1)),
         depth=dict(data.get("depth", {})),

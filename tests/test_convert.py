@@ -217,3 +217,47 @@ def test_beam_options_pass_through_to_the_runner(tmp_path):
     )
     for name in shards:
         assert (outs["default"] / name).read_bytes() == (outs["multi"] / name).read_bytes(), name
+
+
+def test_kuka_keeps_successful_grasps_and_counts_the_others(tmp_path):
+    """kuka's standardizer keeps episode_metadata/success episodes (Octo's subset); the others
+    are left out, listed and counted, never dropped in silence; --no-episode-filter keeps all."""
+    from oxe_pipeline import samples, stats
+
+    def failed_grasps(raw, split, index):
+        raw["episode_metadata"]["success"] = index not in (1, 3)
+        return raw
+
+    src = samples.generate_dataset(
+        "kuka", str(tmp_path / "raw"), episodes={"train": 5}, mutate=failed_grasps
+    )
+    base = [sys.executable, "-m", "oxe_pipeline.cli", "convert", "kuka", "--src", src]
+    proc = subprocess.run(
+        [*base, "--out", str(tmp_path / "out"), "--no-progress"], capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "left out 2 episode(s) whose episode_metadata/success is false" in proc.stdout
+    path = next(p for p in (tmp_path / "out" / "kuka").iterdir() if not p.name.startswith("."))
+    conv = json.load(open(path / "oxe_conversion.json"))
+    assert conv["episodes"] == {"train": 3} and conv["num_filtered"] == 2
+    assert [e["episode"].split(" ")[0] for e in conv["filtered"]] == ["1", "3"]
+    st, _ = stats.load_statistics(str(path))
+    assert st["num_trajectories"] == 3 and st["num_filtered"] == 2
+    kept = [
+        rlds.EpisodeParser(rlds.open_source(str(path)).features).parse(r)["episode_metadata"][
+            "episode_metadata/source_episode"
+        ]
+        for r in rlds.read_records(str(next(path.glob("*.tfrecord-*"))))
+    ]
+    assert [k.decode() for k in kept] == ["train/0", "train/2", "train/4"]
+    every = subprocess.run(
+        [*base, "--out", str(tmp_path / "all"), "--no-progress", "--no-episode-filter"],
+        capture_output=True,
+        text=True,
+    )
+    assert every.returncode == 0, every.stderr[-2000:]
+    every_path = next(
+        p for p in (tmp_path / "all" / "kuka").iterdir() if not p.name.startswith(".")
+    )
+    conv = json.load(open(every_path / "oxe_conversion.json"))
+    assert conv["episodes"] == {"train": 5} and conv["num_filtered"] == 0

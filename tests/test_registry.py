@@ -93,3 +93,12 @@ def test_unknown_name_suggests():
 def test_rejected_datasets_are_never_silently_converted(tmp_path):
     with pytest.raises(RejectedDatasetError):
         convert.convert(registry.get("uiuc_d3field"), str(tmp_path), str(tmp_path))
+
+
+def test_declared_depth_streams_exist_in_the_real_specs():
+    for name, std in registry.entries().items():
+        if not isinstance(std, Standardizer) or not std.depth:
+            continue
+        features = catalog.get(name)["features"]
+        for role, key in std.depth.items():
+            assert f"steps/{key}" in features, (name, role, key)

@@ -87,6 +87,11 @@ FMB = Standardizer(
         secondary="observation/image_side_2",
         wrist="observation/image_wrist_1",
     ),
+    depth={
+        "primary": "observation/image_side_1_depth",
+        "secondary": "observation/image_side_2_depth",
+        "wrist": "observation/image_wrist_1_depth",
+    },
     action=eef_delta(
         translation="action[0:3]", rotation="action[3:6]", gripper=Gripper("action[6]", "as_is")
     ),

@@ -40,7 +40,7 @@ FRACTAL = Standardizer(
 
 KUKA = Standardizer(
     name="kuka",
-    version="1.0.0",
+    version="1.1.0",
     robot="KUKA iiwa (QT-Opt grasping)",
     cameras=Cameras(primary="observation/image"),
     action=eef_delta(
@@ -50,11 +50,14 @@ KUKA = Standardizer(
     ),
     proprio="concat(observation/clip_function_input/base_pose_tool_reached, observation/gripper_closed)",
     language=None,
-    sources=_sources("2 kuka"),
+    keep_episode_if="episode_metadata/success",
+    sources=_sources("2 kuka") + ("shared/data/README.md (kuka's success-filtered subset)",),
     notes=(
         "Language blanked as in Octo (the instruction is uninformative). Octo zlib-decodes "
-        "base_pose_tool_reached; the TFDS spec declares it float32[7], read as declared. Octo "
-        "trains on the success-filtered subset (episode_metadata/success)."
+        "base_pose_tool_reached; the TFDS spec declares it float32[7], read as declared. Only "
+        "successful grasps are kept (episode_metadata/success), the subset Octo trains on and "
+        "whose 2,455,879 transitions its weights are balanced by; failed ones are counted as "
+        "num_filtered (--no-episode-filter keeps them)."
     ),
 )
 
