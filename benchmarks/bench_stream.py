@@ -43,21 +43,36 @@ def bridge_manifest() -> tuple[str, str]:
     return out, what
 
 
+ROUNDS = 3  # floor and stream runs alternate, so a slow spell of a shared machine hits both
+
+
 def run() -> list[str]:
+    import statistics
+
     m, what = bridge_manifest()
     lines = [
         f"stream over {what}: primary 256x256, window 2, chunk 4, uniform goals, augmentation on, batch 8"
     ]
-    floor = _worker(m, "--buffer", "1000", "--batches", "150", "--mode", "floor")
+    floors, runs = [], {1000: [], 10000: []}
+    for _ in range(ROUNDS):
+        floors.append(_worker(m, "--buffer", "1000", "--batches", "150", "--mode", "floor"))
+        for buffer in runs:
+            runs[buffer].append(_worker(m, "--buffer", str(buffer), "--batches", "200"))
+    floor = statistics.median(f["samples_per_s"] for f in floors)
     lines.append(
-        f"  decode floor (plain loop, decode + resize the same {floor['images_per_sample']:.2f} images per sample): {floor['samples_per_s']:.0f} samples/s"
+        f"  decode floor (plain loop, decode + resize the same {floors[0]['images_per_sample']:.2f} images per sample): "
+        f"{floor:.0f} samples/s (median of {ROUNDS} runs, alternating with the stream's)"
     )
-    for buffer in (1000, 10000):
-        r = _worker(m, "--buffer", str(buffer), "--batches", "200")
+    for buffer, rs in runs.items():
+        rate = statistics.median(r["samples_per_s"] for r in rs)
+        ratios = [r["samples_per_s"] / f["samples_per_s"] for r, f in zip(rs, floors, strict=True)]
+        rss = max(r["peak_rss_mb"] for r in rs)
+        first = statistics.median(r["first_batch_s"] for r in rs)
         lines.append(
-            f"  buffer {buffer:>5}: {r['samples_per_s']:.0f} samples/s ({r['samples_per_s'] / floor['samples_per_s']:.2f}x the floor, "
-            f"{r['samples_per_s'] / OCTO_SAMPLES_PER_S:.1f}x Octo's 115), peak RSS {r['peak_rss_mb']:.0f} MB "
-            f"({r['peak_rss_mb'] / OCTO_RSS_MB:.2f}x Octo's 0.78 GB at buffer 1000), first batch after {r['first_batch_s']:.1f} s"
+            f"  buffer {buffer:>5}: {rate:.0f} samples/s ({rate / floor:.2f}x the floor; per round "
+            f"{min(ratios):.2f}-{max(ratios):.2f}x; {rate / OCTO_SAMPLES_PER_S:.1f}x Octo's 115), "
+            f"peak RSS {rss:.0f} MB ({rss / OCTO_RSS_MB:.2f}x Octo's 0.78 GB at buffer 1000), "
+            f"first batch after {first:.1f} s"
         )
     lines.append(
         "  targets: >= 3x Octo (aim 5x), >= 1/1.5 of the floor, <= 0.5x Octo's RSS at buffer 1000"

@@ -12,7 +12,6 @@ hue as a rotation in YIQ space), applied in one pass.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 import cv2
@@ -79,26 +78,36 @@ def decode(data: bytes) -> np.ndarray:
     return img
 
 
-@functools.lru_cache(maxsize=4096)
+def _hue_basis() -> tuple[np.ndarray, ...]:
+    """A hue rotation by theta in YIQ space, seen in RGB, is H0 + cos(theta) Hc + sin(theta) Hs;
+    these three 3x3 matrices (and their grey rows) make a jitter matrix a few multiply-adds."""
+    rot_fixed = np.diag([1.0, 0.0, 0.0]).astype(np.float32)
+    rot_cos = np.diag([0.0, 1.0, 1.0]).astype(np.float32)
+    rot_sin = np.array([[0, 0, 0], [0, 0, -1], [0, 1, 0]], np.float32)
+    basis = [_YIQ_TO_RGB @ r @ _RGB_TO_YIQ for r in (rot_fixed, rot_cos, rot_sin)]
+    return (*basis, *(_GREY @ b for b in basis))
+
+
+_H0, _HC, _HS, _G0, _GC, _GS = _hue_basis()
+
+
 def _colour_linear(a: Augment) -> np.ndarray:
     """(saturation @ hue) of a jitter, 3x3: the part that does not depend on the image."""
-    theta = a.hue * 2.0 * np.pi  # hue +-0.05 of a full turn, as tf.image.adjust_hue
-    c, s = np.cos(theta), np.sin(theta)
-    hue = _YIQ_TO_RGB @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]], np.float32) @ _RGB_TO_YIQ
-    sat = a.saturation * np.eye(3, dtype=np.float32) + (1 - a.saturation) * np.outer(
-        np.ones(3), _GREY
-    )
-    return (sat @ hue).astype(np.float32)
+    theta = a.hue * 2.0 * math.pi  # hue +-0.05 of a full turn, as tf.image.adjust_hue
+    c, s = math.cos(theta), math.sin(theta)
+    hue = _H0 + c * _HC + s * _HS
+    grey = _G0 + c * _GC + s * _GS  # the grey row of the hue-rotated image
+    # saturation: s * x + (1 - s) * grey(x), every channel moving towards the same grey
+    return a.saturation * hue + (1.0 - a.saturation) * grey[None, :]
 
 
 def colour_matrix(a: Augment, mean_rgb: np.ndarray) -> np.ndarray:
     """The 3x4 affine colour transform of a jitter (applied to uint8 RGB values)."""
     sh = _colour_linear(a)
     # contrast scales around the (jittered) image mean; brightness shifts by a fraction of 255
-    offset = (1 - a.contrast) * (sh @ mean_rgb) + a.brightness * 255.0
     out = np.empty((3, 4), np.float32)
     out[:, :3] = a.contrast * sh
-    out[:, 3] = offset
+    out[:, 3] = (1 - a.contrast) * (sh @ mean_rgb) + a.brightness * 255.0
     return out
 
 
@@ -107,25 +116,38 @@ def process_image(
 ) -> np.ndarray:
     """Decoded uint8 [H, W, 3] -> uint8 [h, w, 3]: crop (if any), resize, colour jitter (if any).
 
-    ``out``: a uint8 [h, w, 3] array to write into (e.g. a slot of a batch)."""
+    ``out``: a contiguous uint8 [h, w, 3] array to write into (e.g. a slot of a batch). The crop
+    and the resize are one bilinear affine warp (pixel centres aligned as ``cv2.resize``), and
+    the jitter is applied in place: the image is written once and never copied."""
     h, w = size
+    if out is None:
+        if aug is None and img.shape[:2] == (h, w):
+            return img  # nothing to do
+        out = np.empty((h, w, 3), np.uint8)
     if aug is not None and aug.crop is not None:
         H, W = img.shape[:2]
         y0, x0, y1, x1 = aug.crop
-        img = img[
-            int(y0 * H) : max(int(y1 * H), int(y0 * H) + 1),
-            int(x0 * W) : max(int(x1 * W), int(x0 * W) + 1),
-        ]
-    if img.shape[:2] != (h, w):
-        img = cv2.resize(
-            img, (w, h), dst=out if aug is None else None, interpolation=cv2.INTER_LINEAR
+        sy = max((y1 - y0) * H, 1.0) / h  # source pixels per output pixel
+        sx = max((x1 - x0) * W, 1.0) / w
+        to_source = np.array(
+            [[sx, 0.0, x0 * W + 0.5 * sx - 0.5], [0.0, sy, y0 * H + 0.5 * sy - 0.5]], np.float32
         )
+        cv2.warpAffine(
+            img,
+            to_source,
+            (w, h),
+            dst=out,
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+    elif img.shape[:2] != (h, w):
+        cv2.resize(img, (w, h), dst=out, interpolation=cv2.INTER_LINEAR)
+    else:
+        np.copyto(out, img)
     if aug is not None:
-        mean = np.asarray(cv2.mean(img)[:3], np.float32)
-        img = cv2.transform(img, colour_matrix(aug, mean), dst=out)  # saturates to [0, 255]
-    elif out is not None and img is not out:
-        out[...] = img
-    return img if out is None else out
+        mean = np.asarray(cv2.mean(out)[:3], np.float32)
+        cv2.transform(out, colour_matrix(aug, mean), dst=out)  # saturates to [0, 255]
+    return out
 
 
 def decode_floor(frames: list[bytes], size: tuple[int, int]) -> int:

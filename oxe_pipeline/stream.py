@@ -341,17 +341,18 @@ def materialize(
             continue
         size = settings.image_sizes[role]
         crop = role == "primary"
+        window, goal = frame["obs"][role], frame["goal"][role]
+        # every camera owns fixed slices of the draws, so skipping an absent one changes nothing
         obs_aug = (
             frames.augment_params(draws[2 * c * k : (2 * c + 1) * k], crop=crop)
-            if settings.augment
+            if settings.augment and window is not None
             else None
         )
         goal_aug = (
             frames.augment_params(draws[(2 * c + 1) * k : (2 * c + 2) * k], crop=crop)
-            if settings.augment
+            if settings.augment and goal is not None
             else None
         )
-        window = frame["obs"][role]
         if window is not None:
             for j, data in enumerate(window):
                 if data is not None:
@@ -363,7 +364,6 @@ def materialize(
                         as_float,
                     )
                     out[f"observation/pad_mask_dict/image_{role}"][b, j] = True
-        goal = frame["goal"][role]
         if goal is not None:
             _store(out[f"task/image_{role}"][b], decoded(goal), size, goal_aug, as_float)
             out[f"task/pad_mask_dict/image_{role}"][b] = True

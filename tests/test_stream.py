@@ -260,6 +260,8 @@ def test_only_the_primary_camera_is_cropped(m, monkeypatch):
     settings = manifest.settings_of(m)
     source = stream.SampleSource(m, settings, "train", seed=0)
     frame, seed = source.next()
+    while frame["obs"]["wrist"] is None or frame["goal"]["wrist"] is None:  # taco has a wrist
+        frame, seed = source.next()
     out = stream._allocate(settings, 1, m["action_dim"], m["proprio_dim"], settings.action_horizon)
     stream.materialize(frame, seed, 0, out, settings, [d["name"] for d in m["datasets"]])
     assert seen == [True, True, False, False]  # primary obs + goal crop; wrist obs + goal do not
