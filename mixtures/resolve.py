@@ -183,7 +183,8 @@ def _from_catalog(item, entry: Standardizer | None) -> ResolvedDataset:
         name=item.name,
         multiplier=item.weight,
         transitions=int(counted["value"]) if counted else None,
-        episodes=(info.get("episodes") or {}).get("value"),
+        # the episodes the transition count covers (kuka's successes), else the raw count
+        episodes=(info.get("trained_episodes") or info.get("episodes") or {}).get("value"),
         source=f"catalog: {counted['source']}" if counted else "catalog: no count",
         has_wrist=has_wrist,
         has_language=has_language,

@@ -143,6 +143,14 @@ def build_catalog(reference_dir: str) -> dict[str, Any]:
                 "source": f"published dataset statistics ({stat['source']}); "
                 f"{stat['num_trajectories']} trajectories",
             }
+            if episodes and int(stat["num_trajectories"]) != int(episodes):
+                # the count covers a subset (kuka: its successful episodes, the ones trained on)
+                entry["trained_episodes"] = {
+                    "value": int(stat["num_trajectories"]),
+                    "source": f"published dataset statistics ({stat['source']}): the episodes "
+                    f"its {int(stat['num_transitions'])} transitions come from (the raw dataset "
+                    f"has {int(episodes)})",
+                }
         elif name in remix_counts:
             transitions = {
                 "value": int(remix_counts[name]),
