@@ -26,9 +26,11 @@ METRICS_FILE = "metrics.jsonl"
 
 
 def spec_from_manifest(manifest: dict[str, Any], text_dim: int) -> ModelSpec:
-    s = manifest["stream"]
-    cameras = tuple((role, tuple(size)) for role, size in s["image_sizes"].items())
-    return ModelSpec(cameras, s["window"], s["action_horizon"], manifest["action_dim"], text_dim)
+    from oxe_pipeline.manifest import settings_of
+
+    s = settings_of(manifest)  # cameras the stream delivers ("off" ones left out)
+    cameras = tuple((role, tuple(size)) for role, size in s.image_sizes.items())
+    return ModelSpec(cameras, s.window, s.action_horizon, manifest["action_dim"], text_dim)
 
 
 def learning_rate(step, peak: float, warmup: int):
@@ -319,6 +321,15 @@ def train(
         saved = json.load(open(run_file))
         model, model_overrides = saved["model"]["name"], _tuple_fields(saved["model"])
         train_cfg = dataclasses.replace(TrainConfig(**saved["train"]), steps=train_cfg.steps)
+        if (
+            init_from
+            and saved.get("init_from")
+            and os.path.abspath(init_from) != os.path.abspath(saved["init_from"])
+        ):
+            raise OxeError(
+                f"{run_dir} finetunes from {saved['init_from']}; --resume cannot switch it to {init_from}"
+            )
+        init_from = init_from or saved.get("init_from")  # killed before its first checkpoint
     elif init_from:
         model, model_overrides = _pretrained_model(init_from, model, model_overrides, train_cfg)
     cfg = model_config(model or "octo-tiny", **(model_overrides or {}))

@@ -204,11 +204,11 @@ def _print_conversion(result) -> None:
         click.secho(
             f"  ... {len(result.warnings) - 5} more warnings in oxe_conversion.json", fg="yellow"
         )
-    if result.filtered:
-        field = result.filtered[0]["field"]
+    if result.num_filtered:
         click.echo(
-            f"  left out {len(result.filtered)} episode(s) whose {field} is false (the "
-            "standardizer's filter; listed in oxe_conversion.json, --no-episode-filter keeps them)"
+            f"  left out {sum(result.num_filtered.values())} episode(s) whose {result.filter_field} "
+            "is false (the standardizer's filter; listed in filtered_episodes.json, "
+            "--no-episode-filter keeps them)"
         )
     if result.skipped:
         click.secho(

@@ -32,6 +32,7 @@ PLAN_FILE = "plan.json"
 FAILURE_FILE = "failure.json"
 CONVERSION_FILE = "oxe_conversion.json"
 BAD_EPISODES_FILE = "bad_episodes.json"
+FILTERED_EPISODES_FILE = "filtered_episodes.json"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -354,7 +355,7 @@ def convert_unit(
                     std["images"].get("wrist") is not None,
                 )
             except EpisodeFiltered as exc:
-                filtered.append(exc.where)
+                filtered.append(exc.where["episode"])
                 acc.num_filtered += 1
             except EpisodeError as exc:
                 if not skip:
@@ -528,7 +529,8 @@ class ConversionResult:
     seconds: float
     layout: schema.StandardLayout
     warnings: list[dict] = dataclasses.field(default_factory=list)
-    filtered: list[dict] = dataclasses.field(default_factory=list)
+    num_filtered: dict[str, int] = dataclasses.field(default_factory=dict)  # per split
+    filter_field: str | None = None
 
 
 class _Progress:
@@ -774,7 +776,7 @@ def _finalize(
 ) -> ConversionResult:
     split_shards: dict[str, list[tuple[int, int]]] = {}
     skipped: list[dict] = []
-    filtered: list[dict] = []
+    filtered: dict[str, list[str]] = {}
     warnings: list[dict] = []
     episodes: dict[str, int] = {}
     steps: dict[str, int] = {}
@@ -785,8 +787,31 @@ def _finalize(
         episodes[unit.split] = episodes.get(unit.split, 0) + marker["num_examples"]
         steps[unit.split] = steps.get(unit.split, 0) + marker["num_steps"]
         skipped.extend(marker["skipped"])
-        filtered.extend(marker.get("filtered", []))
+        filtered.setdefault(unit.split, []).extend(marker.get("filtered", []))
         warnings.extend(marker.get("warnings", []))
+    num_filtered = {split: len(v) for split, v in filtered.items() if v}
+    empty = [split for split in split_shards if episodes.get(split, 0) == 0]
+    if empty:
+        split = empty[0]
+        lost = []
+        if num_filtered.get(split):
+            lost.append(
+                f"{num_filtered[split]} left out by the filter {std.keep_episode_if} "
+                "(--no-episode-filter keeps them)"
+            )
+        bad = sum(1 for e in skipped if e.get("split") == split)
+        if bad:
+            lost.append(f"{bad} skipped as bad (see the errors above)")
+        raise OutputError(
+            f"dataset '{std.name}', split '{split}': no episode is left to write "
+            f"({'; '.join(lost) or 'the source split is empty'}"
+            + (
+                f"; --max-episodes {options.max_episodes} counts source episodes"
+                if options.max_episodes
+                else ""
+            )
+            + "); nothing was published"
+        )
     features = schema.standard_features(layout)
     cameras = ", ".join(f"{r} <- {getattr(std.cameras, r) or 'padding'}" for r in layout.cameras)
     description = (
@@ -823,14 +848,24 @@ def _finalize(
         "steps": steps,
         "num_skipped": len(skipped),
         "episode_filter": std.keep_episode_if,
-        "num_filtered": len(filtered),
-        "filtered": filtered,
+        "num_filtered": sum(num_filtered.values()),
+        "num_filtered_by_split": num_filtered,
         "warnings": warnings,
         "shards": {m["shard"]: m["sha256"] for m in markers},
         "schema_version": schema.SCHEMA_VERSION,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     rlds.write_json_atomically(os.path.join(staging_dir, CONVERSION_FILE), conversion)
+    if num_filtered:
+        rlds.write_json_atomically(
+            os.path.join(staging_dir, FILTERED_EPISODES_FILE),
+            {
+                "dataset": std.name,
+                "field": std.keep_episode_if,
+                "num_filtered": sum(num_filtered.values()),
+                "episodes": {split: v for split, v in filtered.items() if v},
+            },
+        )
     if skipped:
         rlds.write_json_atomically(
             os.path.join(staging_dir, BAD_EPISODES_FILE),
@@ -872,5 +907,6 @@ def _finalize(
         0.0,
         layout,
         warnings,
-        filtered,
+        num_filtered,
+        std.keep_episode_if,
     )

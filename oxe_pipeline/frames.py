@@ -132,7 +132,7 @@ def process_image(
         to_source = np.array(
             [[sx, 0.0, x0 * W + 0.5 * sx - 0.5], [0.0, sy, y0 * H + 0.5 * sy - 0.5]], np.float32
         )
-        cv2.warpAffine(
+        done = cv2.warpAffine(
             img,
             to_source,
             (w, h),
@@ -141,12 +141,16 @@ def process_image(
             borderMode=cv2.BORDER_REPLICATE,
         )
     elif img.shape[:2] != (h, w):
-        cv2.resize(img, (w, h), dst=out, interpolation=cv2.INTER_LINEAR)
+        done = cv2.resize(img, (w, h), dst=out, interpolation=cv2.INTER_LINEAR)
     else:
-        np.copyto(out, img)
+        done = img
+    if done is not out:  # cv2 writes into ``out`` only when it fits exactly; else copy
+        np.copyto(out, done)
     if aug is not None:
         mean = np.asarray(cv2.mean(out)[:3], np.float32)
-        cv2.transform(out, colour_matrix(aug, mean), dst=out)  # saturates to [0, 255]
+        done = cv2.transform(out, colour_matrix(aug, mean), dst=out)  # saturates to [0, 255]
+        if done is not out:
+            np.copyto(out, done)
     return out
 
 

@@ -18,6 +18,18 @@ from oxe_pipeline.errors import OxeError
 MANIFEST_VERSION = 1
 
 
+CAMERA_ROLES = ("primary", "wrist")
+CAMERA_OFF = "off"  # image_sizes = {wrist = "off"}: that camera is not streamed
+
+
+def merge_stream(base: dict[str, Any], over: dict[str, Any] | None) -> dict[str, Any]:
+    """Stream settings ``over`` laid on ``base``; image_sizes merge camera by camera."""
+    out = {**base, **(over or {})}
+    if "image_sizes" in (over or {}) and "image_sizes" in base:
+        out["image_sizes"] = {**base["image_sizes"], **over["image_sizes"]}
+    return out
+
+
 @dataclasses.dataclass(frozen=True)
 class StreamSettings:
     """How the stream samples. Defaults are Octo's pretraining settings.
@@ -26,7 +38,8 @@ class StreamSettings:
     "uniform" (a uniformly chosen future step) or "none"; keep_both_tasks: probability a sample
     keeps both goal and language; max_frames_per_episode: subsample cap per pass (report: 100);
     shuffle_buffer: frames held, still encoded; normalization: "normal" or "bounds";
-    image_sizes: role -> (h, w) of decoded frames; augment: crop + jitter; image_format: "uint8"
+    image_sizes: role -> (h, w) of decoded frames, or "off" for a camera not streamed (a role
+    not named keeps its default size); augment: crop + jitter; image_format: "uint8"
     (like Octo's loader: the model scales to [-1, 1] on the accelerator, and the host moves a
     quarter of the bytes) or "float" ([-1, 1] here); batch_size; seed; workers: decode threads;
     prefetch: batches ahead."""
@@ -66,16 +79,21 @@ class StreamSettings:
             )
         data = dict(data)
         if "image_sizes" in data:
+            given = dict(data["image_sizes"])
+            unknown = set(given) - set(CAMERA_ROLES)
+            if unknown:
+                raise OxeError(
+                    f"stream settings: image_sizes names cameras {sorted(unknown)}; "
+                    f"it takes {', '.join(CAMERA_ROLES)}"
+                )
+            sizes = {**cls().image_sizes, **given}  # a camera not named keeps its default size
             data["image_sizes"] = {
                 k: tuple(v) if not isinstance(v, int) else (v, v)
-                for k, v in data["image_sizes"].items()
+                for k, v in sizes.items()
+                if v not in (CAMERA_OFF, False, None)
             }
-            roles = set(data["image_sizes"])
-            if not roles or roles - {"primary", "wrist"}:
-                raise OxeError(
-                    f"stream settings: image_sizes names cameras {sorted(roles)}; "
-                    "it takes 'primary' and/or 'wrist' (a camera left out is not streamed)"
-                )
+            if not data["image_sizes"]:
+                raise OxeError("stream settings: image_sizes turns every camera off")
         return cls(**data)
 
     def replace(self, **changes) -> StreamSettings:
@@ -83,7 +101,10 @@ class StreamSettings:
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
-        d["image_sizes"] = {k: list(v) for k, v in self.image_sizes.items()}
+        d["image_sizes"] = {
+            k: list(self.image_sizes[k]) if k in self.image_sizes else CAMERA_OFF
+            for k in CAMERA_ROLES
+        }
         return d
 
 
@@ -95,15 +116,31 @@ def build_manifest(
     from mixtures.resolve import resolve
 
     mixture = load_mixture(mixture_name_or_file)
-    settings = StreamSettings.from_dict({**mixture.stream, **(stream or {})})
+    settings = StreamSettings.from_dict(merge_stream(mixture.stream, stream))
     res = resolve(mixture, data_dir, require_data=True)
     if not res.datasets:
         reasons = "; ".join(f"{n}: {r}" for n, r in res.excluded) or "the mixture is empty"
         raise OxeError(f"mixture {mixture.name}: no dataset left to train on ({reasons})")
     datasets = []
+    excluded = [{"name": n, "reason": r} for n, r in res.excluded]
     for d in res.datasets:
         conv = rlds.read_json(os.path.join(d.path, "oxe_conversion.json"))
         st = d.statistics
+        cams = st.get("cameras", {})
+        streamed = {
+            "primary": cams.get("primary_share", 1.0) > 0,
+            "wrist": cams.get("wrist_share", 0.0) > 0,
+        }
+        if not any(has and role in settings.image_sizes for role, has in streamed.items()):
+            real = [role for role, has in streamed.items() if has] or ["none"]
+            excluded.append(
+                {
+                    "name": d.name,
+                    "reason": f"none of its cameras ({', '.join(real)}) is streamed "
+                    f"(image_sizes: {', '.join(settings.image_sizes)})",
+                }
+            )
+            continue
         splits = {s: v["num_trajectories"] for s, v in st.get("splits", {}).items()}
         datasets.append(
             {
@@ -133,6 +170,12 @@ def build_manifest(
                 },
             }
         )
+    if not datasets:
+        reasons = "; ".join(f"{e['name']}: {e['reason']}" for e in excluded)
+        raise OxeError(f"mixture {mixture.name}: no dataset left to train on ({reasons})")
+    total = sum(d["weight"] for d in datasets)
+    for d in datasets:  # renormalized over what is left
+        d["weight"] = d["weight"] / total
     action_dim = max(d["layout"]["action_dim"] for d in datasets)
     proprio_dim = max(d["layout"]["proprio_dim"] for d in datasets)
     return {
@@ -146,7 +189,7 @@ def build_manifest(
             "filters": mixture.filters,
         },
         "datasets": datasets,
-        "excluded": [{"name": n, "reason": r} for n, r in res.excluded],
+        "excluded": excluded,
         "action_dim": action_dim,
         "proprio_dim": proprio_dim,
         "action_encodings": sorted({d["action_encoding"] for d in datasets}),
@@ -202,4 +245,4 @@ def _shard_hint(path: str):
 
 def settings_of(manifest: dict[str, Any], **overrides) -> StreamSettings:
     """The manifest's stream settings, with overrides."""
-    return StreamSettings.from_dict({**manifest["stream"], **overrides})
+    return StreamSettings.from_dict(merge_stream(manifest["stream"], overrides))

@@ -82,26 +82,30 @@ def save_grid(batch: dict[str, np.ndarray], path: str, rows: int = 6) -> str:
 
     plt = _plt()
     n = min(rows, len(batch["dataset_name"]))
-    w = batch["observation/image_primary"].shape[1]
-    fig, axes = plt.subplots(n, w + 2, figsize=(2.2 * (w + 2), 2.3 * n), squeeze=False)
+    roles = [r for r in ("primary", "wrist") if f"observation/image_{r}" in batch]
+    main = roles[0]  # the primary camera, or the wrist when the primary is not streamed
+    extra = list(roles[1:])
+    w = batch[f"observation/image_{main}"].shape[1]
+    cols = w + 1 + len(extra)
+    fig, axes = plt.subplots(n, cols, figsize=(2.2 * cols, 2.3 * n), squeeze=False)
     for i in range(n):
         for j in range(w):
             ax = axes[i, j]
-            ax.imshow(_to_uint8(batch["observation/image_primary"][i, j]))
+            ax.imshow(_to_uint8(batch[f"observation/image_{main}"][i, j]))
             ax.set_title(
                 f"t-{w - 1 - j}"
                 + ("" if batch["observation/timestep_pad_mask"][i, j] else " (pad)"),
                 fontsize=8,
             )
-        axes[i, w].imshow(_to_uint8(batch["task/image_primary"][i]))
+        axes[i, w].imshow(_to_uint8(batch[f"task/image_{main}"][i]))
         axes[i, w].set_title(
-            "goal" if batch["task/pad_mask_dict/image_primary"][i] else "goal (none)", fontsize=8
+            "goal" if batch[f"task/pad_mask_dict/image_{main}"][i] else "goal (none)", fontsize=8
         )
-        axes[i, w + 1].imshow(_to_uint8(batch["observation/image_wrist"][i, -1]))
-        axes[i, w + 1].set_title(
-            "wrist" if batch["observation/pad_mask_dict/image_wrist"][i, -1] else "wrist (none)",
-            fontsize=8,
-        )
+        for k, role in enumerate(extra):
+            ax = axes[i, w + 1 + k]
+            ax.imshow(_to_uint8(batch[f"observation/image_{role}"][i, -1]))
+            real = batch[f"observation/pad_mask_dict/image_{role}"][i, -1]
+            ax.set_title(role if real else f"{role} (none)", fontsize=8)
         text = batch["task/language_instruction"][i] or "(no language)"
         axes[i, 0].set_ylabel(f"{batch['dataset_name'][i][:22]}\n{text[:30]}", fontsize=7)
         for ax in axes[i]:

@@ -206,8 +206,8 @@ def accumulate_split(path: str, split: str) -> StatsAccumulator:
         acc.num_skipped = sum(1 for e in rlds.read_json(bad)["episodes"] if e.get("split") == split)
     conversion = os.path.join(path, "oxe_conversion.json")
     if os.path.exists(conversion):
-        filtered = rlds.read_json(conversion).get("filtered", [])
-        acc.num_filtered = sum(1 for e in filtered if e.get("split") == split)
+        by_split = rlds.read_json(conversion).get("num_filtered_by_split") or {}
+        acc.num_filtered = int(by_split.get(split, 0))
     return acc
 
 

@@ -237,10 +237,13 @@ def test_kuka_keeps_successful_grasps_and_counts_the_others(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "left out 2 episode(s) whose episode_metadata/success is false" in proc.stdout
+    assert "filtered_episodes.json" in proc.stdout
     path = next(p for p in (tmp_path / "out" / "kuka").iterdir() if not p.name.startswith("."))
     conv = json.load(open(path / "oxe_conversion.json"))
-    assert conv["episodes"] == {"train": 3} and conv["num_filtered"] == 2
-    assert [e["episode"].split(" ")[0] for e in conv["filtered"]] == ["1", "3"]
+    assert conv["episodes"] == {"train": 3} and conv["num_filtered_by_split"] == {"train": 2}
+    listed = json.load(open(path / "filtered_episodes.json"))
+    assert listed["field"] == "episode_metadata/success" and listed["num_filtered"] == 2
+    assert [e.split(" ")[0] for e in listed["episodes"]["train"]] == ["1", "3"]
     st, _ = stats.load_statistics(str(path))
     assert st["num_trajectories"] == 3 and st["num_filtered"] == 2
     kept = [
@@ -261,3 +264,38 @@ def test_kuka_keeps_successful_grasps_and_counts_the_others(tmp_path):
     )
     conv = json.load(open(every_path / "oxe_conversion.json"))
     assert conv["episodes"] == {"train": 5} and conv["num_filtered"] == 0
+    # a split the filter empties is an error naming it, and nothing is published
+    none_left = subprocess.run(
+        [*base, "--out", str(tmp_path / "few"), "--no-progress", "--max-episodes", "1"],
+        capture_output=True,
+        text=True,
+    )
+    src_one = samples.generate_dataset(
+        "kuka",
+        str(tmp_path / "raw1"),
+        episodes={"train": 2},
+        mutate=lambda raw, split, index: {
+            **raw,
+            "episode_metadata": {**raw["episode_metadata"], "success": False},
+        },
+    )
+    empty = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "oxe_pipeline.cli",
+            "convert",
+            "kuka",
+            "--src",
+            src_one,
+            "--out",
+            str(tmp_path / "empty"),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert none_left.returncode == 0, none_left.stderr[-2000:]  # episode 0 succeeded
+    assert empty.returncode == 2 and "split 'train': no episode is left" in empty.stderr
+    assert "2 left out by the filter episode_metadata/success" in empty.stderr
+    assert not [p for p in (tmp_path / "empty" / "kuka").iterdir() if not p.name.startswith(".")]

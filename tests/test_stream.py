@@ -279,3 +279,26 @@ def test_float_images_are_scaled_to_minus_one_one(m):
     np.testing.assert_allclose(
         img[real], u["observation/image_primary"][real].astype(np.float32) / 127.5 - 1.0, atol=1e-6
     )
+
+
+def test_image_sizes_merge_per_camera_and_off_drops_one(mixed_data_dir, tmp_path):
+    s = manifest.StreamSettings.from_dict({"image_sizes": {"primary": [64, 64]}})
+    assert s.image_sizes == {"primary": (64, 64), "wrist": (128, 128)}  # wrist keeps its default
+    s = manifest.StreamSettings.from_dict({"image_sizes": {"wrist": "off"}})
+    assert s.image_sizes == {"primary": (256, 256)}
+    assert manifest.StreamSettings.from_dict(s.as_dict()).image_sizes == s.image_sizes
+    with pytest.raises(Exception, match="takes primary, wrist"):
+        manifest.StreamSettings.from_dict({"image_sizes": {"side": [64, 64]}})
+    mix = tmp_path / "wrist_only.toml"
+    mix.write_text(
+        'name = "wrist_only"\n[[datasets]]\nname = "bridge_dataset"\n[[datasets]]\nname = "taco_play"\n'
+        '[stream]\nimage_sizes = {primary = "off", wrist = [32, 32]}\n'
+    )
+    m = manifest.build_manifest(str(mix), mixed_data_dir)
+    assert [d["name"] for d in m["datasets"]] == ["taco_play"] and m["datasets"][0]["weight"] == 1.0
+    (reason,) = [e["reason"] for e in m["excluded"] if e["name"] == "bridge_dataset"]
+    assert "none of its cameras (primary) is streamed" in reason
+    # overrides merge per camera too: the manifest's wrist-only choice survives a size change
+    assert manifest.settings_of(m, image_sizes={"wrist": [16, 16]}).image_sizes == {
+        "wrist": (16, 16)
+    }

@@ -227,7 +227,7 @@ def _primary_only_manifest(mixed_data_dir, tmp_path) -> str:
     mix = tmp_path / "primary_only.toml"
     mix.write_text(
         'name = "primary_only"\n[[datasets]]\nname = "bridge_dataset"\n'
-        "[stream]\nshuffle_buffer = 50\nimage_sizes = {primary = [64, 64]}\n"
+        '[stream]\nshuffle_buffer = 50\nimage_sizes = {primary = [64, 64], wrist = "off"}\n'
     )
     path = tmp_path / "primary_only.json"
     M.write_manifest(M.build_manifest(str(mix), mixed_data_dir), str(path))
@@ -260,6 +260,18 @@ def test_oxe_train_init_adds_a_camera_and_says_what_it_reinitialized(
     assert reinit and all("wrist" in p for p in reinit), reinit  # only the new camera's tokenizers
     for p in reinit:
         assert f"re-initialized {p}" in ft.stdout
+    # killed before its first checkpoint, a finetune resumes from the pretrained run again
+    import shutil
+
+    shutil.rmtree(tmp_path / "ft" / "checkpoints")
+    again = T.train(
+        mixed_manifest,
+        str(tmp_path / "ft"),
+        train_cfg=TrainConfig(steps=2, batch_size=2),
+        resume=True,
+        progress=False,
+    )
+    assert again.reinitialized == reinit and again.model == "dummy"
     # a size other than the pretrained one cannot keep its transformer: refused, named
     other = subprocess.run(
         [*cli, "--out", str(tmp_path / "ft2"), "--init", str(base), "--config", "octo-tiny"],
