@@ -79,7 +79,7 @@ class TrainConfig:
     keep_checkpoints: int = 3
     log_every: int = 10
     seed: int = 0
-    text_encoder: str = "use"
+    text_encoder: str | None = None  # None: "use", or the pretrained run's when finetuning
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -310,6 +310,9 @@ def train(
     from oxe_pipeline.stream import Stream
 
     train_cfg = train_cfg or TrainConfig()
+    if train_cfg.text_encoder is None:  # (a resumed run takes its own from run.json below)
+        pre = pretrained_text_encoder(init_from) if init_from else None
+        train_cfg = dataclasses.replace(train_cfg, text_encoder=pre or "use")
     manifest = load_manifest(manifest_path)
     os.makedirs(run_dir, exist_ok=True)
     run_file = os.path.join(run_dir, RUN_FILE)

@@ -432,11 +432,8 @@ def train(
 ):
     """Train (or finetune) the Octo policy on MANIFEST's stream."""
     from octo_train.config import TrainConfig
-    from octo_train.train import pretrained_text_encoder
     from octo_train.train import train as run_training
 
-    if text_encoder is None:
-        text_encoder = (pretrained_text_encoder(init_from) if init_from else None) or "use"
     cfg = TrainConfig(
         steps=steps,
         batch_size=batch_size,
