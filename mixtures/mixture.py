@@ -30,10 +30,10 @@ import dataclasses
 import difflib
 import json
 import os
-import tomllib
 from typing import Any
 
 from oxe_pipeline.errors import SpecError
+from oxe_pipeline.settings_files import check_keys, load_table
 
 NAMED_DIR = os.path.join(os.path.dirname(__file__), "named")
 
@@ -96,37 +96,14 @@ def load_mixture(name_or_path: str) -> Mixture:
 
 
 def _from_file(path: str) -> Mixture:
-    try:
-        if path.endswith((".yaml", ".yml")):
-            import yaml
-
-            with open(path) as f:
-                data = yaml.safe_load(f)
-        else:
-            with open(path, "rb") as f:
-                data = tomllib.load(f)
-    except Exception as exc:  # parse errors of either format
-        raise SpecError(f"mixture file {path} does not parse: {exc}") from None
-    return mixture_from_dict(data, origin=path)
-
-
-def _check_keys(table: dict, allowed: set[str], where: str) -> None:
-    for key in table:
-        if key not in allowed:
-            close = difflib.get_close_matches(key, sorted(allowed), n=1)
-            hint = (
-                f"; did you mean {close[0]!r}?"
-                if close
-                else f"; valid keys: {', '.join(sorted(allowed))}"
-            )
-            raise SpecError(f"{where}: unknown key {key!r}{hint}")
+    return mixture_from_dict(load_table(path, "mixture file", toml_by_default=True), origin=path)
 
 
 def mixture_from_dict(data: Any, origin: str = "mixture") -> Mixture:
     """A parsed TOML/YAML dict -> a checked Mixture."""
     if not isinstance(data, dict):
         raise SpecError(f"{origin}: the top level must be a table")
-    _check_keys(data, TOP_KEYS, origin)
+    check_keys(data, TOP_KEYS, origin)
     entries = data.get("datasets")
     if not entries:
         raise SpecError(f"{origin}: no [[datasets]]")
@@ -136,7 +113,7 @@ def mixture_from_dict(data: Any, origin: str = "mixture") -> Mixture:
             raw = {"name": raw}
         if not isinstance(raw, dict) or "name" not in raw:
             raise SpecError(f"{origin}: datasets[{i}] needs a name")
-        _check_keys(raw, ENTRY_KEYS, f"{origin} datasets[{i}] ({raw.get('name')})")
+        check_keys(raw, ENTRY_KEYS, f"{origin} datasets[{i}] ({raw.get('name')})")
         multiplier = raw.get("multiplier", 1.0)
         if not isinstance(multiplier, (int, float)) or multiplier < 0:
             raise SpecError(f"{origin}: {raw['name']}: multiplier must be a number >= 0")
@@ -147,7 +124,7 @@ def mixture_from_dict(data: Any, origin: str = "mixture") -> Mixture:
         if rule not in RULES:
             raise SpecError(f"{origin}: unknown rule {rule!r}; known: {', '.join(RULES)}")
     filters = dict(data.get("filters", {}))
-    _check_keys(filters, FILTER_KEYS, f"{origin} [filters]")
+    check_keys(filters, FILTER_KEYS, f"{origin} [filters]")
     return Mixture(
         name=str(data.get("name") or os.path.splitext(os.path.basename(origin))[0]),
         datasets=tuple(seen.values()),

@@ -394,7 +394,7 @@ def convert_unit(
         "num_examples": len(records),
         "num_steps": steps,
         "num_bytes": num_bytes,
-        "sha256": _sha256(path),
+        "sha256": rlds.file_sha256(path),
         "episodes_read": unit.num_episodes,
         "skipped": skipped,
         "filtered": filtered,
@@ -476,14 +476,6 @@ def _write_text(path: str, text: str) -> None:
     with open(tmp, "w") as f:
         f.write(text)
     os.replace(tmp, path)
-
-
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def run_fingerprint(

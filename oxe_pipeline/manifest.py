@@ -14,6 +14,7 @@ from typing import Any
 
 from oxe_pipeline import rlds, schema
 from oxe_pipeline.errors import OxeError
+from oxe_pipeline.settings_files import check_keys
 
 MANIFEST_VERSION = 1
 
@@ -66,17 +67,7 @@ class StreamSettings:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> StreamSettings:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            import difflib
-
-            key = sorted(unknown)[0]
-            close = difflib.get_close_matches(key, sorted(known), n=1)
-            raise OxeError(
-                f"stream settings: unknown key {key!r}"
-                + (f"; did you mean {close[0]!r}?" if close else "")
-            )
+        check_keys(data, {f.name for f in dataclasses.fields(cls)}, "stream settings")
         data = dict(data)
         if "image_sizes" in data:
             given = dict(data["image_sizes"])

@@ -12,6 +12,7 @@ The writer puts examples in shards in the order given (no hashing), names them t
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import uuid
@@ -287,6 +288,15 @@ def write_dataset_metadata(
     info.set_splits(tfds.core.SplitDict(split_infos))
     info.set_file_format(TFRECORD)
     info.write_to_directory(directory)
+
+
+def file_sha256(path: str) -> str:
+    """Hex sha256 of a file's bytes, read in 1 MiB chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def read_json(path: str) -> Any:

@@ -222,14 +222,6 @@ def shard_files(path: str) -> list[str]:
     return sorted(f for f in os.listdir(path) if _SHARD.match(f))
 
 
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def current_standardizer_version(name: str | None) -> str | None:
     """The registry's version of a standardizer now (None for unknown / user specs)."""
     if not name:
@@ -262,7 +254,7 @@ def dataset_fingerprint(
         if prev and prev.get("size") == st.st_size and prev.get("mtime") == st.st_mtime_ns:
             sha = prev["sha256"]
         else:
-            sha = _sha256(full)
+            sha = rlds.file_sha256(full)
         table[name] = {"size": st.st_size, "mtime": st.st_mtime_ns, "sha256": sha}
     conv = _metadata_of(path)
     payload = {

@@ -25,12 +25,11 @@ the source's features before any work starts.
 
 from __future__ import annotations
 
-import difflib
 import os
-import tomllib
 from typing import Any
 
 from oxe_pipeline.errors import SpecError
+from oxe_pipeline.settings_files import check_keys, load_table
 from standardizers.spec import (
     ActionLayout,
     Cameras,
@@ -74,24 +73,7 @@ GRIPPER_KEYS = {"source", "rule"}
 
 def load_spec_file(path: str) -> Standardizer:
     """Read a TOML (.toml) or YAML (.yaml/.yml) standardizer file; SpecError names bad keys."""
-    ext = os.path.splitext(path)[1].lower()
-    try:
-        if ext == ".toml":
-            with open(path, "rb") as f:
-                data = tomllib.load(f)
-        elif ext in (".yaml", ".yml"):
-            import yaml
-
-            with open(path) as f:
-                data = yaml.safe_load(f)
-        else:
-            raise SpecError(f"spec file {path}: use .toml, .yaml or .yml")
-    except (tomllib.TOMLDecodeError, ValueError) as exc:
-        raise SpecError(f"spec file {path} does not parse: {exc}") from None
-    except Exception as exc:
-        if type(exc).__module__.startswith("yaml"):
-            raise SpecError(f"spec file {path} does not parse: {exc}") from None
-        raise
+    data = load_table(path, "spec file")
     return standardizer_from_dict(data, origin=path)
 
 
@@ -99,7 +81,7 @@ def standardizer_from_dict(data: Any, origin: str = "spec") -> Standardizer:
     """A plain dict (parsed TOML/YAML) -> a checked Standardizer."""
     if not isinstance(data, dict):
         raise SpecError(f"{origin}: the top level must be a table of keys")
-    _check_keys(data, TOP_KEYS, origin)
+    check_keys(data, TOP_KEYS, origin)
     for key in ("name", "cameras", "action"):
         if key not in data:
             raise SpecError(f"{origin}: missing required key {key!r}")
@@ -107,7 +89,7 @@ def standardizer_from_dict(data: Any, origin: str = "spec") -> Standardizer:
     cameras = data["cameras"]
     if not isinstance(cameras, dict):
         raise SpecError(f"{origin}: [cameras] must be a table")
-    _check_keys(cameras, CAMERA_KEYS, f"{origin} [cameras]")
+    check_keys(cameras, CAMERA_KEYS, f"{origin} [cameras]")
     action = data["action"]
     if not isinstance(action, dict):
         raise SpecError(f"{origin}: [action] must be a table")
@@ -116,7 +98,7 @@ def standardizer_from_dict(data: Any, origin: str = "spec") -> Standardizer:
         raise SpecError(
             f"{origin} [action]: unknown encoding {encoding!r}; known: {', '.join(ACTION_KEYS)}"
         )
-    _check_keys(action, ACTION_KEYS[encoding], f"{origin} [action]")
+    check_keys(action, ACTION_KEYS[encoding], f"{origin} [action]")
     missing = ACTION_KEYS[encoding] - {"encoding"} - set(action)
     if missing:
         raise SpecError(f"{origin} [action]: missing {', '.join(sorted(missing))}")
@@ -156,7 +138,7 @@ def _layout(encoding: str, action: dict, origin: str) -> ActionLayout:
             return Gripper(None, value)  # a rule that needs no source, e.g. "constant_open"
         if not isinstance(value, dict):
             raise SpecError(f"{origin} [action]: {key} must be {{source = ..., rule = ...}}")
-        _check_keys(value, GRIPPER_KEYS, f"{origin} [action.{key}]")
+        check_keys(value, GRIPPER_KEYS, f"{origin} [action.{key}]")
         if "rule" not in value:
             raise SpecError(f"{origin} [action.{key}]: missing 'rule'")
         return Gripper(value.get("source") or None, value["rule"])
@@ -175,18 +157,6 @@ def _layout(encoding: str, action: dict, origin: str) -> ActionLayout:
         right_joints=action["right_joints"],
         right_gripper=gripper("right_gripper"),
     )
-
-
-def _check_keys(table: dict, allowed: set[str], where: str) -> None:
-    for key in table:
-        if key not in allowed:
-            close = difflib.get_close_matches(key, sorted(allowed), n=1)
-            hint = (
-                f"; did you mean {close[0]!r}?"
-                if close
-                else f"; valid keys: {', '.join(sorted(allowed))}"
-            )
-            raise SpecError(f"{where}: unknown key {key!r}{hint}")
 
 
 def _string(data: dict, key: str, origin: str) -> str:
