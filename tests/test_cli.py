@@ -1,19 +1,9 @@
 """The `oxe` command line: exit codes and messages."""
 
-import subprocess
-import sys
 import time
 
 import pytest
-
-
-def oxe(*args, check=False):
-    return subprocess.run(
-        [sys.executable, "-m", "oxe_pipeline.cli", *args],
-        capture_output=True,
-        text=True,
-        check=check,
-    )
+from oxe_cli import oxe
 
 
 def test_help_is_instant():

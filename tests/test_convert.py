@@ -8,6 +8,7 @@ import textwrap
 
 import numpy as np
 import pytest
+from oxe_cli import OXE, oxe
 
 from oxe_pipeline import convert, rlds, staging
 from oxe_pipeline.errors import OutputError, SpecError
@@ -189,24 +190,17 @@ def test_beam_options_pass_through_to_the_runner(tmp_path):
         ("multi", ["--direct_running_mode=multi_processing", "--direct_num_workers=2"]),
     ):
         out = tmp_path / label
-        proc = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "oxe_pipeline.cli",
-                "convert",
-                BRIDGE,
-                "--src",
-                src,
-                "--out",
-                str(out),
-                "--no-progress",
-                "--episodes-per-shard",
-                "2",
-                *extra,
-            ],
-            capture_output=True,
-            text=True,
+        proc = oxe(
+            "convert",
+            BRIDGE,
+            "--src",
+            src,
+            "--out",
+            str(out),
+            "--no-progress",
+            "--episodes-per-shard",
+            "2",
+            *extra,
         )
         assert proc.returncode == 0, proc.stderr[-2000:]
         outs[label] = out / BRIDGE / "1.0.0"
@@ -231,7 +225,7 @@ def test_kuka_keeps_successful_grasps_and_counts_the_others(tmp_path):
     src = samples.generate_dataset(
         "kuka", str(tmp_path / "raw"), episodes={"train": 5}, mutate=failed_grasps
     )
-    base = [sys.executable, "-m", "oxe_pipeline.cli", "convert", "kuka", "--src", src]
+    base = [*OXE, "convert", "kuka", "--src", src]
     proc = subprocess.run(
         [*base, "--out", str(tmp_path / "out"), "--no-progress"], capture_output=True, text=True
     )
@@ -279,21 +273,8 @@ def test_kuka_keeps_successful_grasps_and_counts_the_others(tmp_path):
             "episode_metadata": {**raw["episode_metadata"], "success": False},
         },
     )
-    empty = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "oxe_pipeline.cli",
-            "convert",
-            "kuka",
-            "--src",
-            src_one,
-            "--out",
-            str(tmp_path / "empty"),
-            "--no-progress",
-        ],
-        capture_output=True,
-        text=True,
+    empty = oxe(
+        "convert", "kuka", "--src", src_one, "--out", str(tmp_path / "empty"), "--no-progress"
     )
     assert none_left.returncode == 0, none_left.stderr[-2000:]  # episode 0 succeeded
     assert empty.returncode == 2 and "split 'train': no episode is left" in empty.stderr

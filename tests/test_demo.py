@@ -4,35 +4,28 @@ main job working. The full demo (`make demo`) picks octo-tiny or octo-mini to fi
 
 import json
 import os
-import subprocess
-import sys
+
+from oxe_cli import oxe
 
 
 def test_short_demo_end_to_end(tmp_path):
     out = tmp_path / "demo"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "oxe_pipeline.cli",
-            "demo",
-            "--out",
-            str(out),
-            "--model",
-            "dummy",
-            "--steps",
-            "3",
-            "--episodes",
-            "3",
-            "--eval-episodes",
-            "2",
-            "--batch-size",
-            "4",
-            "--image-size",
-            "32",
-        ],
-        capture_output=True,
-        text=True,
+    proc = oxe(
+        "demo",
+        "--out",
+        str(out),
+        "--model",
+        "dummy",
+        "--steps",
+        "3",
+        "--episodes",
+        "3",
+        "--eval-episodes",
+        "2",
+        "--batch-size",
+        "4",
+        "--image-size",
+        "32",
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = (out / "report.md").read_text()

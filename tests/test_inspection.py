@@ -2,14 +2,8 @@
 
 import json
 import os
-import subprocess
-import sys
 
-
-def oxe(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "oxe_pipeline.cli", *args], capture_output=True, text=True
-    )
+from oxe_cli import oxe
 
 
 def test_inspect_dataset_table_json_and_plot(converted_real_bridge, tmp_path):

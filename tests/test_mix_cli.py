@@ -1,14 +1,8 @@
 """`oxe mix build` and `oxe mix sample` from the command line."""
 
 import json
-import subprocess
-import sys
 
-
-def oxe(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "oxe_pipeline.cli", *args], capture_output=True, text=True
-    )
+from oxe_cli import oxe
 
 
 def test_build_then_sample_with_a_grid(mixed_data_dir, tmp_path):

@@ -2,10 +2,9 @@
 
 import json
 import os
-import subprocess
-import sys
 
 import pytest
+from oxe_cli import oxe
 
 from mixtures import load_mixture, named_mixtures
 from mixtures.mixture import named_mixture_texts
@@ -44,20 +43,7 @@ OCTO_TABLE = {
 
 
 def test_magic_soup_from_the_catalog_matches_the_report():
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "oxe_pipeline.cli",
-            "inspect",
-            "--mixture",
-            "oxe_magic_soup",
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
+    out = oxe("inspect", "--mixture", "oxe_magic_soup", "--json", check=True)
     doc = json.loads(out.stdout)
     assert doc["mixture"] == "oxe_magic_soup" and len(doc["datasets"]) == 25 and not doc["excluded"]
     shares = {d["name"]: d["share"] * 100 for d in doc["datasets"]}
@@ -77,20 +63,7 @@ def test_magic_soup_from_the_catalog_matches_the_report():
 
 def test_plot_writes_a_pie(tmp_path):
     png = tmp_path / "pie.png"
-    subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "oxe_pipeline.cli",
-            "inspect",
-            "--mixture",
-            "rtx",
-            "--plot",
-            str(png),
-        ],
-        check=True,
-        capture_output=True,
-    )
+    oxe("inspect", "--mixture", "rtx", "--plot", str(png), check=True)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -2,10 +2,9 @@
 
 import json
 import os
-import subprocess
-import sys
 
 import pytest
+from oxe_cli import oxe
 
 from oxe_pipeline import catalog, convert, datasets_doc, paths
 from oxe_pipeline.errors import RejectedDatasetError, UnknownDatasetError
@@ -38,12 +37,7 @@ def test_all_25_octo_datasets_are_standardized_as_eef():
 
 
 def test_oxe_datasets_json_covers_all():
-    out = subprocess.run(
-        [sys.executable, "-m", "oxe_pipeline.cli", "datasets", "--json"],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
+    out = oxe("datasets", "--json", check=True)
     rows = json.loads(out.stdout)
     assert {r["name"] for r in rows} == set(catalog.names())
     assert all(r["decision"] != "undecided" for r in rows)
@@ -67,21 +61,7 @@ def test_docs_datasets_md_is_current():
 def test_rejected_dataset_fails_with_its_reason(tmp_path):
     with pytest.raises(RejectedDatasetError, match="navigation"):
         registry.get("berkeley_gnm_recon")
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "oxe_pipeline.cli",
-            "convert",
-            "tidybot",
-            "--src",
-            str(tmp_path),
-            "--out",
-            str(tmp_path),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    out = oxe("convert", "tidybot", "--src", str(tmp_path), "--out", str(tmp_path))
     assert out.returncode == 2 and "rejected" in out.stderr and "text commands" in out.stderr
 
 

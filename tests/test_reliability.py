@@ -15,17 +15,12 @@ import time
 
 import numpy as np
 import pytest
+from oxe_cli import OXE, oxe
 
 from oxe_pipeline import convert, samples, stats
 from standardizers import registry
 
 BRIDGE = "bridge_dataset"
-
-
-def oxe(*args, **kw):
-    return subprocess.run(
-        [sys.executable, "-m", "oxe_pipeline.cli", *args], capture_output=True, text=True, **kw
-    )
 
 
 def tree_digest(path: str) -> str:
@@ -370,9 +365,7 @@ def test_two_writers_at_once(tmp_path):
     )
     first = subprocess.Popen(
         [
-            sys.executable,
-            "-m",
-            "oxe_pipeline.cli",
+            *OXE,
             "convert",
             BRIDGE,
             "--src",
@@ -487,9 +480,7 @@ def test_killed_conversion_resumes_to_identical_output(tmp_path):
     )
     out = str(tmp_path / "out")
     cmd = [
-        sys.executable,
-        "-m",
-        "oxe_pipeline.cli",
+        *OXE,
         "convert",
         BRIDGE,
         "--src",
@@ -541,9 +532,7 @@ def test_killed_conversion_resumes_to_identical_output(tmp_path):
 
 def test_killed_training_resumes_with_the_same_next_loss(mixed_manifest, tmp_path):
     base = [
-        sys.executable,
-        "-m",
-        "oxe_pipeline.cli",
+        *OXE,
         "train",
         mixed_manifest,
         "--config",

@@ -3,11 +3,11 @@
 import json
 import os
 import subprocess
-import sys
 
 import jax
 import numpy as np
 import pytest
+from oxe_cli import OXE, oxe
 
 from octo_train import train as T
 from octo_train.config import TrainConfig, model_config
@@ -89,36 +89,29 @@ def test_resume_gives_the_same_next_losses(mixed_manifest, tmp_path):
 
 def test_oxe_train_runs_and_its_loss_falls(mixed_manifest, tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "oxe_pipeline.cli",
-            "train",
-            mixed_manifest,
-            "--out",
-            str(out),
-            "--config",
-            "dummy",
-            "--steps",
-            "60",
-            "--batch-size",
-            "4",
-            "--lr",
-            "1e-3",
-            "--warmup",
-            "10",
-            "--eval-every",
-            "30",
-            "--checkpoint-every",
-            "30",
-            "--log-every",
-            "1",
-            "--text-encoder",
-            "hash",
-        ],
-        capture_output=True,
-        text=True,
+    proc = oxe(
+        "train",
+        mixed_manifest,
+        "--out",
+        str(out),
+        "--config",
+        "dummy",
+        "--steps",
+        "60",
+        "--batch-size",
+        "4",
+        "--lr",
+        "1e-3",
+        "--warmup",
+        "10",
+        "--eval-every",
+        "30",
+        "--checkpoint-every",
+        "30",
+        "--log-every",
+        "1",
+        "--text-encoder",
+        "hash",
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     metrics = T.read_metrics(str(out))
@@ -132,24 +125,17 @@ def test_oxe_train_runs_and_its_loss_falls(mixed_manifest, tmp_path):
     run = json.load(open(out / "run.json"))
     assert run["model"]["name"] == "dummy" and "bridge_dataset" in run["statistics"]
     # a second run into the same directory is refused unless it resumes
-    again = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "oxe_pipeline.cli",
-            "train",
-            mixed_manifest,
-            "--out",
-            str(out),
-            "--config",
-            "dummy",
-            "--steps",
-            "2",
-            "--text-encoder",
-            "hash",
-        ],
-        capture_output=True,
-        text=True,
+    again = oxe(
+        "train",
+        mixed_manifest,
+        "--out",
+        str(out),
+        "--config",
+        "dummy",
+        "--steps",
+        "2",
+        "--text-encoder",
+        "hash",
     )
     assert again.returncode == 2 and "--resume" in again.stderr
 
@@ -247,7 +233,7 @@ def test_oxe_train_init_adds_a_camera_and_says_what_it_reinitialized(
     )
     with Stream(M.load_manifest(_primary_only_manifest(mixed_data_dir, tmp_path))) as s:
         assert not any("wrist" in k for k in next(s))  # the left-out camera is not streamed
-    cli = [sys.executable, "-m", "oxe_pipeline.cli", "train", mixed_manifest, "--steps", "2"]
+    cli = [*OXE, "train", mixed_manifest, "--steps", "2"]
     cli += ["--batch-size", "2", "--warmup", "1", "--checkpoint-every", "2", "--eval-every", "2"]
     # no --config / --text-encoder: both come from the pretrained run (dummy, hash)
     ft = subprocess.run(

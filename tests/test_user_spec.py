@@ -1,11 +1,10 @@
 """Standardizers written as TOML/YAML files (`oxe convert --spec FILE`)."""
 
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
 import pytest
+from oxe_cli import oxe
 
 from oxe_pipeline import rlds, samples
 from oxe_pipeline.errors import SpecError
@@ -67,23 +66,16 @@ def test_user_spec_converts_a_dataset_no_builtin_knows(tmp_path):
     src = samples.generate_dataset(
         "my_lab_arm", str(tmp_path / "raw"), spec=RAW_SPEC, std=std, episodes={"train": 3}
     )
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "oxe_pipeline.cli",
-            "convert",
-            "my_lab_arm",
-            "--src",
-            src,
-            "--out",
-            str(tmp_path / "std"),
-            "--spec",
-            spec_file,
-            "--no-progress",
-        ],
-        capture_output=True,
-        text=True,
+    out = oxe(
+        "convert",
+        "my_lab_arm",
+        "--src",
+        src,
+        "--out",
+        str(tmp_path / "std"),
+        "--spec",
+        spec_file,
+        "--no-progress",
     )
     assert out.returncode == 0, out.stderr
     converted = rlds.open_source(str(tmp_path / "std" / "my_lab_arm" / "1.0.0"))
