@@ -9,27 +9,38 @@ in any order, a rerun skips units already finished, and the result is the same b
                                                  serialize, write shard + done marker)
                                                    └──> CombineGlobally(statistics)
     finalize: dataset_info.json, features.json, reports, statistics ──> rename into place
+
+This module holds the options, the orchestration, the Beam pipeline and the finalize step;
+``convert_units`` the units (plan, run one, done markers) and ``episode_converter`` the
+per-episode transform a worker applies.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import errno
 import hashlib
 import json
 import os
-import pickle
 import shutil
 import threading
 import time
 from typing import Any
 
-from oxe_pipeline import images, rlds, schema, staging, stats, tfrecord
+from oxe_pipeline import rlds, schema, staging, stats
+from oxe_pipeline.convert_units import (
+    FAILURE_FILE,
+    convert_unit,
+    load_accumulator,
+    load_marker,
+    plan_units,
+    save_accumulator,
+    unit_statistics,
+)
+from oxe_pipeline.episode_converter import EpisodeConverter
 from oxe_pipeline.errors import EpisodeError, OutputError, SourceError, SpecError
 from standardizers.spec import Standardizer
 
 PLAN_FILE = "plan.json"
-FAILURE_FILE = "failure.json"
 CONVERSION_FILE = "oxe_conversion.json"
 BAD_EPISODES_FILE = "bad_episodes.json"
 FILTERED_EPISODES_FILE = "filtered_episodes.json"
@@ -73,51 +84,6 @@ class ConvertOptions:
         }
 
 
-@dataclasses.dataclass(frozen=True)
-class WorkUnit:
-    """Episodes ``start:stop`` of one source shard -> output shard ``out_index`` of ``out_count``."""
-
-    split: str
-    source_shard: str
-    start: int
-    stop: int
-    split_offset: int  # index of this shard's first episode within its split
-    out_index: int
-    out_count: int
-
-    def shard_name(self, dataset: str) -> str:
-        return rlds.shard_filename(dataset, self.split, self.out_index, self.out_count)
-
-    @property
-    def num_episodes(self) -> int:
-        return self.stop - self.start
-
-
-def plan_units(
-    source: rlds.SourceDataset, *, max_episodes: int | None, episodes_per_shard: int
-) -> list[WorkUnit]:
-    """Split every source split into units of at most ``episodes_per_shard`` episodes, keeping
-    episode order; ``max_episodes`` keeps the first N episodes of each split."""
-    if episodes_per_shard < 1:
-        raise ValueError("episodes_per_shard must be >= 1")
-    units: list[WorkUnit] = []
-    for split, shards in source.shards.items():
-        ranges = []
-        budget = max_episodes if max_episodes is not None else float("inf")
-        offset = 0
-        for shard in shards:
-            take = int(min(shard.num_episodes, budget))
-            for start in range(0, take, episodes_per_shard):
-                ranges.append((shard.path, start, min(start + episodes_per_shard, take), offset))
-            budget -= take
-            offset += shard.num_episodes
-            if budget <= 0:
-                break
-        for i, (path, start, stop, off) in enumerate(ranges):
-            units.append(WorkUnit(split, path, start, stop, off, i, len(ranges)))
-    return units
-
-
 def output_layout(
     std: Standardizer, source: rlds.SourceDataset, options: ConvertOptions
 ) -> schema.StandardLayout:
@@ -148,334 +114,6 @@ def _peek_proprio_dim(std: Standardizer, source: rlds.SourceDataset) -> int:
             for record in rlds.read_records(shard.path, 0, 1):
                 return std.standardize(parser.parse(record))["proprio"].shape[1]
     raise SourceError(f"source {source.path} holds no episode to read the proprio size from")
-
-
-def source_episode_id(metadata: dict[str, Any], split: str, index: int) -> str:
-    """The source's own id of an episode: ``file_path#episode_id`` where the source has them,
-    else ``split/index``."""
-
-    def text(v):
-        return v.decode("utf-8", "replace") if isinstance(v, bytes) else str(v)
-
-    parts = [
-        text(metadata[k])
-        for k in ("episode_metadata/file_path", "episode_metadata/episode_id")
-        if k in metadata
-    ]
-    if not parts:
-        for key in ("episode_metadata/episode_id", "episode_metadata/episode_index"):
-            if key in metadata:
-                parts = [text(metadata[key])]
-    return "#".join(parts) if parts else f"{split}/{index}"
-
-
-class EpisodeFiltered(Exception):
-    """An episode the standardizer's ``keep_episode_if`` leaves out: counted, listed, not an
-    error. Carries {dataset, split, episode, field}."""
-
-    def __init__(self, where: dict[str, str]):
-        super().__init__(where)
-        self.where = where
-
-
-class EpisodeConverter:
-    """Raw serialized episode -> standard serialized episode, for one (standardizer, source).
-
-    Holds only plain, picklable configuration; the TFDS feature objects are built in ``setup``
-    on each Beam worker.
-    """
-
-    def __init__(
-        self,
-        std: Standardizer,
-        source_path: str,
-        source_name: str,
-        layout: schema.StandardLayout,
-        options: ConvertOptions,
-    ):
-        self.std = std
-        self.source_path = source_path
-        self.source_name = source_name
-        self.layout = layout
-        self.options = options
-        self._parser = None
-        self._features = None
-
-    def setup(self) -> None:
-        if self._parser is None:
-            source = rlds.open_source(self.source_path)
-            self._parser = rlds.EpisodeParser(source.features)
-            self._features = schema.standard_features(self.layout)
-
-    def convert(self, record: bytes, split: str, index: int) -> tuple[bytes, dict[str, Any]]:
-        """One serialized raw episode -> (serialized standard episode, its standardized arrays
-        as ``Standardizer.standardize`` returns them).
-
-        Raises EpisodeError naming the dataset, split, episode and field."""
-        self.setup()
-        raw = self._parser.parse(record)
-        episode_id = source_episode_id(raw["episode_metadata"], split, index)
-        label = f"{index} ({episode_id})"
-        keep = self.std.keep_episode_if
-        if keep and not bool(raw["episode_metadata"].get(keep, True)):
-            raise EpisodeFiltered(
-                {"dataset": self.std.name, "split": split, "episode": label, "field": keep}
-            )
-        std = self.std.standardize(
-            raw,
-            split=split,
-            episode_id=label,
-            align_gripper=self.options.align_gripper,
-            include_secondary=self.options.include_secondary,
-        )
-        steps: dict[str, Any] = {
-            "action": std["action"],
-            "language_instruction": std["language"],
-            "is_first": std["is_first"],
-            "is_last": std["is_last"],
-            "is_terminal": std["is_terminal"],
-            "reward": std["reward"],
-            "discount": std["discount"],
-        }
-        n = len(std["action"])
-        observation = {"proprio": std["proprio"]}
-        metadata = {}
-        for role in self.layout.cameras:
-            size = self.layout.image_sizes[role]
-            frames = std["images"].get(role)
-            key = schema.image_key(role)
-            metadata[f"has_image_{role}"] = frames is not None
-            if frames is None:
-                observation[key] = [images.blank_jpeg(size)] * n
-                continue
-            out = []
-            for t, frame in enumerate(frames):
-                try:
-                    out.append(images.standardize_frame(frame, size))
-                except images.ImageDecodeError as exc:
-                    raise EpisodeError(
-                        f"image at step {t} does not decode: {exc}",
-                        dataset=self.std.name,
-                        split=split,
-                        episode=label,
-                        field=getattr(self.std.cameras, role),
-                    ) from None
-            observation[key] = out
-        steps["observation"] = observation
-        metadata.update(
-            {
-                "has_language": std["has_language"],
-                "source_dataset": self.source_name,
-                "source_split": split,
-                "source_episode": episode_id,
-                "source_index": index,
-                "standardizer": self.std.name,
-                "standardizer_version": self.std.version,
-                "action_encoding": self.std.action.encoding,
-            }
-        )
-        example = {"steps": steps, "episode_metadata": metadata}
-        return rlds.serialize_episode(self._features, example), std
-
-
-def _stats_path(staging_dir: str, shard_name: str) -> str:
-    return os.path.join(staging_dir, f"{shard_name}.stats.pkl")
-
-
-def _save_accumulator(path: str, acc: stats.StatsAccumulator) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "wb") as f:
-        pickle.dump(acc, f, protocol=pickle.HIGHEST_PROTOCOL)
-    os.replace(tmp, path)
-
-
-def _load_accumulator(path: str) -> stats.StatsAccumulator:
-    with open(path, "rb") as f:
-        return pickle.load(f)
-
-
-def unit_statistics(
-    staging_dir: str, shard_name: str, split: str
-) -> tuple[str, stats.StatsAccumulator]:
-    """(split, statistics accumulator) of a finished unit, read from the staging folder."""
-    return split, _load_accumulator(_stats_path(staging_dir, shard_name))
-
-
-def _marker_path(staging_dir: str, shard_name: str) -> str:
-    return os.path.join(staging_dir, f"{shard_name}.done.json")
-
-
-def _progress_path(staging_dir: str, shard_name: str) -> str:
-    return os.path.join(staging_dir, f"{shard_name}.progress")
-
-
-def convert_unit(
-    converter: EpisodeConverter, unit: WorkUnit, staging_dir: str, fingerprint: str
-) -> dict[str, Any]:
-    """Convert one unit: write its output shard and done marker atomically into ``staging_dir``.
-
-    Out: the marker dict {shard, split, num_examples, num_bytes, sha256, skipped, ...}. An
-    already-finished unit (valid marker of the same run fingerprint) is not redone."""
-    shard_name = unit.shard_name(converter.std.name)
-    done = load_marker(staging_dir, shard_name, fingerprint)
-    if done is not None:
-        return done
-    skipped: list[dict] = []
-    filtered: list[dict] = []
-    warnings: list[dict] = []
-    records: list[bytes] = []
-    steps = 0
-    acc = stats.StatsAccumulator(action_encoding=converter.std.action.encoding)
-    progress = _progress_path(staging_dir, shard_name)
-    skip = converter.options.on_bad_episode == "skip"
-    name = converter.std.name
-    try:
-        for offset, record in enumerate(_records_with_location(converter, unit, skip)):
-            index = unit.split_offset + unit.start + offset
-            try:
-                if isinstance(record, EpisodeError):
-                    raise record
-                serialized, std = converter.convert(record, unit.split, index)
-                records.append(serialized)
-                steps += len(std["action"])
-                if len(std["action"]) == 1:
-                    warnings.append(
-                        {
-                            "dataset": name,
-                            "split": unit.split,
-                            "episode": str(index),
-                            "reason": "single-step episode (kept: no history, no future goal)",
-                        }
-                    )
-                acc.add_episode(
-                    std["action"],
-                    std["proprio"],
-                    std["language"],
-                    std["images"].get("primary") is not None,
-                    std["images"].get("wrist") is not None,
-                )
-            except EpisodeFiltered as exc:
-                filtered.append(exc.where["episode"])
-                acc.num_filtered += 1
-            except EpisodeError as exc:
-                if not skip:
-                    raise
-                skipped.append(exc.as_record())
-                acc.num_skipped += 1
-            _write_text(progress, str(offset + 1))
-    except EpisodeError as exc:
-        rlds.write_json_atomically(os.path.join(staging_dir, FAILURE_FILE), exc.as_record())
-        raise
-    try:
-        path = os.path.join(staging_dir, shard_name)
-        num_bytes = rlds.write_records_atomically(path, records)
-        _save_accumulator(_stats_path(staging_dir, shard_name), acc.compact())
-    except OSError as exc:
-        reason = (
-            "no space left on device"
-            if exc.errno in (errno.ENOSPC, errno.EDQUOT)
-            else f"cannot write: {exc.strerror or exc}"
-        )
-        failure = {
-            "dataset": name,
-            "split": unit.split,
-            "episode": f"{unit.split_offset + unit.start}-{unit.split_offset + unit.stop - 1}",
-            "field": None,
-            "reason": f"{reason} while writing shard {shard_name} (split '{unit.split}', episodes {unit.split_offset + unit.start}-{unit.split_offset + unit.stop - 1}, field 'record') in {staging_dir}; free space and rerun the same command (finished shards are kept)",
-            "kind": "output",
-        }
-        _try_write_failure(staging_dir, failure)
-        raise OutputError(failure["reason"]) from None
-    marker = {
-        "fingerprint": fingerprint,
-        "shard": shard_name,
-        "split": unit.split,
-        "out_index": unit.out_index,
-        "num_examples": len(records),
-        "num_steps": steps,
-        "num_bytes": num_bytes,
-        "sha256": rlds.file_sha256(path),
-        "episodes_read": unit.num_episodes,
-        "skipped": skipped,
-        "filtered": filtered,
-        "warnings": warnings,
-    }
-    rlds.write_json_atomically(_marker_path(staging_dir, shard_name), marker)
-    if os.path.exists(progress):
-        os.remove(progress)
-    return marker
-
-
-def _records_with_location(converter: EpisodeConverter, unit: WorkUnit, skip: bool):
-    """Records of a unit. A corrupt or truncated record becomes an EpisodeError naming the
-    dataset, split and episode: raised, or with ``skip`` yielded in the record's place (a record
-    whose data fails its CRC is skipped alone; after a truncation or a broken length header
-    nothing more can be found, so every remaining episode of the unit is reported lost)."""
-    where = dict(dataset=converter.std.name, split=unit.split, field="record")
-    shard = os.path.basename(unit.source_shard)
-    seen = 0
-    try:
-        for record in rlds.read_records(
-            unit.source_shard, unit.start, unit.stop, skip_corrupt=skip
-        ):
-            if isinstance(record, tfrecord.CorruptRecord):
-                yield EpisodeError(
-                    f"source shard {shard}: record {record.index} {record.reason}",
-                    episode=str(unit.split_offset + record.index),
-                    **where,
-                )
-            else:
-                yield record
-            seen += 1
-    except tfrecord.CorruptRecordError as exc:
-        error = EpisodeError(
-            f"source shard {shard} is corrupt or truncated at its record {exc.index}: {exc.reason}",
-            episode=str(unit.split_offset + exc.index),
-            **where,
-        )
-        if not skip:
-            raise error from None
-        for i in range(unit.start + seen, unit.stop):
-            lost = "this record" if i == exc.index else f"lost after record {exc.index}"
-            yield EpisodeError(
-                f"source shard {shard}: {exc.reason} ({lost})",
-                episode=str(unit.split_offset + i),
-                **where,
-            )
-
-
-def _try_write_failure(staging_dir: str, failure: dict) -> None:
-    try:
-        rlds.write_json_atomically(os.path.join(staging_dir, FAILURE_FILE), failure)
-    except OSError:
-        pass  # the disk is full: the error still reaches the user through the exception
-
-
-def load_marker(staging_dir: str, shard_name: str, fingerprint: str) -> dict | None:
-    """The done marker of a unit if it is valid for this run (same fingerprint, shard present
-    with the recorded size), else None."""
-    path = _marker_path(staging_dir, shard_name)
-    if not os.path.exists(path):
-        return None
-    try:
-        marker = rlds.read_json(path)
-    except ValueError:
-        return None
-    shard = os.path.join(staging_dir, shard_name)
-    if marker.get("fingerprint") != fingerprint or not os.path.exists(shard):
-        return None
-    if not os.path.exists(_stats_path(staging_dir, shard_name)):
-        return None
-    if os.path.getsize(shard) != marker.get("num_bytes"):
-        return None
-    return marker
-
-
-def _write_text(path: str, text: str) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def run_fingerprint(
@@ -725,7 +363,7 @@ def _split_stats_path(staging_dir: str, split: str) -> str:
 
 def _write_split_statistics(item, staging_dir: str) -> None:
     split, acc = item
-    _save_accumulator(_split_stats_path(staging_dir, split), acc)
+    save_accumulator(_split_stats_path(staging_dir, split), acc)
 
 
 def _run_pipeline(converter, todo, staging_dir, fingerprint, options) -> None:
@@ -867,7 +505,7 @@ def _finalize(
     for split in split_shards:
         path = _split_stats_path(staging_dir, split)
         per_split[split] = (
-            _load_accumulator(path) if os.path.exists(path) else stats.StatsAccumulator()
+            load_accumulator(path) if os.path.exists(path) else stats.StatsAccumulator()
         )
     doc = stats.statistics_document(per_split, staging_dir)
     known = {

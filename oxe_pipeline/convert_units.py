@@ -1,0 +1,267 @@
+"""Conversion work units: planned up front, each one source-shard range -> one output shard,
+written with its statistics and a done marker into the staging folder, so any runner can run
+them in any order and a rerun skips the finished ones.
+
+Files per unit in the staging folder: the shard, ``SHARD.done.json`` (the marker, valid only
+for the same run fingerprint), ``SHARD.stats.pkl`` (its statistics accumulator) and, while it
+runs, ``SHARD.progress`` (episodes done, read by the progress bar).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import os
+import pickle
+from typing import Any
+
+from oxe_pipeline import rlds, stats, tfrecord
+from oxe_pipeline.episode_converter import EpisodeConverter, EpisodeFiltered
+from oxe_pipeline.errors import EpisodeError, OutputError
+
+FAILURE_FILE = "failure.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class WorkUnit:
+    """Episodes ``start:stop`` of one source shard -> output shard ``out_index`` of ``out_count``."""
+
+    split: str
+    source_shard: str
+    start: int
+    stop: int
+    split_offset: int  # index of this shard's first episode within its split
+    out_index: int
+    out_count: int
+
+    def shard_name(self, dataset: str) -> str:
+        return rlds.shard_filename(dataset, self.split, self.out_index, self.out_count)
+
+    @property
+    def num_episodes(self) -> int:
+        return self.stop - self.start
+
+
+def plan_units(
+    source: rlds.SourceDataset, *, max_episodes: int | None, episodes_per_shard: int
+) -> list[WorkUnit]:
+    """Split every source split into units of at most ``episodes_per_shard`` episodes, keeping
+    episode order; ``max_episodes`` keeps the first N episodes of each split."""
+    if episodes_per_shard < 1:
+        raise ValueError("episodes_per_shard must be >= 1")
+    units: list[WorkUnit] = []
+    for split, shards in source.shards.items():
+        ranges = []
+        budget = max_episodes if max_episodes is not None else float("inf")
+        offset = 0
+        for shard in shards:
+            take = int(min(shard.num_episodes, budget))
+            for start in range(0, take, episodes_per_shard):
+                ranges.append((shard.path, start, min(start + episodes_per_shard, take), offset))
+            budget -= take
+            offset += shard.num_episodes
+            if budget <= 0:
+                break
+        for i, (path, start, stop, off) in enumerate(ranges):
+            units.append(WorkUnit(split, path, start, stop, off, i, len(ranges)))
+    return units
+
+
+def _stats_path(staging_dir: str, shard_name: str) -> str:
+    return os.path.join(staging_dir, f"{shard_name}.stats.pkl")
+
+
+def save_accumulator(path: str, acc: stats.StatsAccumulator) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "wb") as f:
+        pickle.dump(acc, f, protocol=pickle.HIGHEST_PROTOCOL)
+    os.replace(tmp, path)
+
+
+def load_accumulator(path: str) -> stats.StatsAccumulator:
+    with open(path, "rb") as f:
+        return pickle.load(f)
+
+
+def unit_statistics(
+    staging_dir: str, shard_name: str, split: str
+) -> tuple[str, stats.StatsAccumulator]:
+    """(split, statistics accumulator) of a finished unit, read from the staging folder."""
+    return split, load_accumulator(_stats_path(staging_dir, shard_name))
+
+
+def _marker_path(staging_dir: str, shard_name: str) -> str:
+    return os.path.join(staging_dir, f"{shard_name}.done.json")
+
+
+def _progress_path(staging_dir: str, shard_name: str) -> str:
+    return os.path.join(staging_dir, f"{shard_name}.progress")
+
+
+def convert_unit(
+    converter: EpisodeConverter, unit: WorkUnit, staging_dir: str, fingerprint: str
+) -> dict[str, Any]:
+    """Convert one unit: write its output shard and done marker atomically into ``staging_dir``.
+
+    Out: the marker dict {shard, split, num_examples, num_bytes, sha256, skipped, ...}. An
+    already-finished unit (valid marker of the same run fingerprint) is not redone."""
+    shard_name = unit.shard_name(converter.std.name)
+    done = load_marker(staging_dir, shard_name, fingerprint)
+    if done is not None:
+        return done
+    skipped: list[dict] = []
+    filtered: list[dict] = []
+    warnings: list[dict] = []
+    records: list[bytes] = []
+    steps = 0
+    acc = stats.StatsAccumulator(action_encoding=converter.std.action.encoding)
+    progress = _progress_path(staging_dir, shard_name)
+    skip = converter.options.on_bad_episode == "skip"
+    name = converter.std.name
+    try:
+        for offset, record in enumerate(_records_with_location(converter, unit, skip)):
+            index = unit.split_offset + unit.start + offset
+            try:
+                if isinstance(record, EpisodeError):
+                    raise record
+                serialized, std = converter.convert(record, unit.split, index)
+                records.append(serialized)
+                steps += len(std["action"])
+                if len(std["action"]) == 1:
+                    warnings.append(
+                        {
+                            "dataset": name,
+                            "split": unit.split,
+                            "episode": str(index),
+                            "reason": "single-step episode (kept: no history, no future goal)",
+                        }
+                    )
+                acc.add_episode(
+                    std["action"],
+                    std["proprio"],
+                    std["language"],
+                    std["images"].get("primary") is not None,
+                    std["images"].get("wrist") is not None,
+                )
+            except EpisodeFiltered as exc:
+                filtered.append(exc.where["episode"])
+                acc.num_filtered += 1
+            except EpisodeError as exc:
+                if not skip:
+                    raise
+                skipped.append(exc.as_record())
+                acc.num_skipped += 1
+            _write_text(progress, str(offset + 1))
+    except EpisodeError as exc:
+        rlds.write_json_atomically(os.path.join(staging_dir, FAILURE_FILE), exc.as_record())
+        raise
+    try:
+        path = os.path.join(staging_dir, shard_name)
+        num_bytes = rlds.write_records_atomically(path, records)
+        save_accumulator(_stats_path(staging_dir, shard_name), acc.compact())
+    except OSError as exc:
+        reason = (
+            "no space left on device"
+            if exc.errno in (errno.ENOSPC, errno.EDQUOT)
+            else f"cannot write: {exc.strerror or exc}"
+        )
+        failure = {
+            "dataset": name,
+            "split": unit.split,
+            "episode": f"{unit.split_offset + unit.start}-{unit.split_offset + unit.stop - 1}",
+            "field": None,
+            "reason": f"{reason} while writing shard {shard_name} (split '{unit.split}', episodes {unit.split_offset + unit.start}-{unit.split_offset + unit.stop - 1}, field 'record') in {staging_dir}; free space and rerun the same command (finished shards are kept)",
+            "kind": "output",
+        }
+        _try_write_failure(staging_dir, failure)
+        raise OutputError(failure["reason"]) from None
+    marker = {
+        "fingerprint": fingerprint,
+        "shard": shard_name,
+        "split": unit.split,
+        "out_index": unit.out_index,
+        "num_examples": len(records),
+        "num_steps": steps,
+        "num_bytes": num_bytes,
+        "sha256": rlds.file_sha256(path),
+        "episodes_read": unit.num_episodes,
+        "skipped": skipped,
+        "filtered": filtered,
+        "warnings": warnings,
+    }
+    rlds.write_json_atomically(_marker_path(staging_dir, shard_name), marker)
+    if os.path.exists(progress):
+        os.remove(progress)
+    return marker
+
+
+def _records_with_location(converter: EpisodeConverter, unit: WorkUnit, skip: bool):
+    """Records of a unit. A corrupt or truncated record becomes an EpisodeError naming the
+    dataset, split and episode: raised, or with ``skip`` yielded in the record's place (a record
+    whose data fails its CRC is skipped alone; after a truncation or a broken length header
+    nothing more can be found, so every remaining episode of the unit is reported lost)."""
+    where = dict(dataset=converter.std.name, split=unit.split, field="record")
+    shard = os.path.basename(unit.source_shard)
+    seen = 0
+    try:
+        for record in rlds.read_records(
+            unit.source_shard, unit.start, unit.stop, skip_corrupt=skip
+        ):
+            if isinstance(record, tfrecord.CorruptRecord):
+                yield EpisodeError(
+                    f"source shard {shard}: record {record.index} {record.reason}",
+                    episode=str(unit.split_offset + record.index),
+                    **where,
+                )
+            else:
+                yield record
+            seen += 1
+    except tfrecord.CorruptRecordError as exc:
+        error = EpisodeError(
+            f"source shard {shard} is corrupt or truncated at its record {exc.index}: {exc.reason}",
+            episode=str(unit.split_offset + exc.index),
+            **where,
+        )
+        if not skip:
+            raise error from None
+        for i in range(unit.start + seen, unit.stop):
+            lost = "this record" if i == exc.index else f"lost after record {exc.index}"
+            yield EpisodeError(
+                f"source shard {shard}: {exc.reason} ({lost})",
+                episode=str(unit.split_offset + i),
+                **where,
+            )
+
+
+def _try_write_failure(staging_dir: str, failure: dict) -> None:
+    try:
+        rlds.write_json_atomically(os.path.join(staging_dir, FAILURE_FILE), failure)
+    except OSError:
+        pass  # the disk is full: the error still reaches the user through the exception
+
+
+def load_marker(staging_dir: str, shard_name: str, fingerprint: str) -> dict | None:
+    """The done marker of a unit if it is valid for this run (same fingerprint, shard present
+    with the recorded size), else None."""
+    path = _marker_path(staging_dir, shard_name)
+    if not os.path.exists(path):
+        return None
+    try:
+        marker = rlds.read_json(path)
+    except ValueError:
+        return None
+    shard = os.path.join(staging_dir, shard_name)
+    if marker.get("fingerprint") != fingerprint or not os.path.exists(shard):
+        return None
+    if not os.path.exists(_stats_path(staging_dir, shard_name)):
+        return None
+    if os.path.getsize(shard) != marker.get("num_bytes"):
+        return None
+    return marker
+
+
+def _write_text(path: str, text: str) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
