@@ -8,7 +8,8 @@
    option), and the real Bridge sample when ../shared has it;
 3. inspect: statistics, the mixture's shares;
 4. build a weighted mixture and its manifest; picture some samples;
-5. train octo-tiny on the CPU on the curated and the unaligned mixtures, two seeds each;
+5. train an Octo policy on the CPU (octo-tiny when its steps fit the budget, else octo-mini) on
+   the curated and the unaligned mixtures, two seeds each;
 6. evaluate on held-out episodes against a mean-action baseline; write DIR/report.md.
 """
 
@@ -23,7 +24,7 @@ from typing import Any
 import click
 import numpy as np
 
-from oxe_pipeline import paths
+from oxe_pipeline import demo_report, paths
 
 DEMO_DATASETS = ("bridge_dataset", "fractal20220817_data", "taco_play")
 MIXTURE = """name = "demo"
@@ -143,11 +144,11 @@ def run_demo(
         os.path.join(d["plots"], "mixture_shares.png"),
         title="demo mixture: sampling shares",
     )
-    _plot_before_after(
+    demo_report.plot_before_after(
         {
             n: (
-                raw_action_columns(raw[n], registry.get(n)),
-                standardized_actions(os.path.join(d["std"], n, _version(d["std"], n))),
+                demo_report.raw_action_columns(raw[n], registry.get(n)),
+                demo_report.standardized_actions(os.path.join(d["std"], n, _version(d["std"], n))),
             )
             for n in DEMO_DATASETS
         },
@@ -248,7 +249,7 @@ def run_demo(
         click.echo(
             f"  {kind} seed {seed}: loss {r.first_loss:.3f} -> {r.last_loss:.3f}, validation {r.val_loss}"
         )
-    _plot_losses(
+    demo_report.plot_losses(
         {f"{k} seed {s}": read_metrics(p) for (k, s), p in run_dirs.items()},
         os.path.join(d["plots"], "loss_curves.png"),
     )
@@ -280,14 +281,14 @@ def run_demo(
         "mean_action": baseline,
     }
     results["summary"] = _summary(scores, baseline)
-    _plot_eval(results["summary"], os.path.join(d["plots"], "evaluation.png"))
+    demo_report.plot_eval(results["summary"], os.path.join(d["plots"], "evaluation.png"))
     results["timings"]["total"] = time.time() - t_start
     results["statistics"] = {n: _small_stats(s) for n, s in dataset_stats.items()}
     if real_stats:
         results["statistics"]["real bridge_dataset"] = _small_stats(real_stats)
     with open(os.path.join(out_dir, "results.json"), "w") as f:
         json.dump(results, f, indent=2, default=float)
-    report = write_report(out_dir, results)
+    report = demo_report.write_report(out_dir, results)
     _print_summary(results["summary"])
     click.secho(f"\ndone in {results['timings']['total'] / 60:.1f} min: {report}", fg="green")
     return results
@@ -428,245 +429,3 @@ def _print_summary(s: dict) -> None:
         click.echo(
             f"  {label:28} {m['mean']:>18.3f} +- {m['spread'] / 2:.3f} {a['mean']:>12.1%} +- {a['spread'] / 2:.1%}"
         )
-
-
-def _episodes(path: str, limit: int):
-    from oxe_pipeline import rlds
-
-    source = rlds.open_source(path)
-    parser = rlds.EpisodeParser(source.features)
-    n = 0
-    for shard in source.shards[source.splits[0]]:
-        for record in rlds.read_records(shard.path):
-            yield parser.parse(record)
-            n += 1
-            if n >= limit:
-                return
-
-
-def raw_action_columns(source_path: str, std, limit: int = 40) -> dict[str, np.ndarray]:
-    """The raw actions of a source dataset as stored, no image decoded: {label: values [N]} for
-    every float component under ``action`` (e.g. ``world_vector[0]``), plus ``raw gripper``:
-    the signal the standardizer's gripper rule reads."""
-    from standardizers import expr
-
-    grip = next((p for _, p, _ in std.action.parts if hasattr(p, "rule")), None)
-    cols: dict[str, list] = {}
-    for ep in _episodes(source_path, limit):
-        steps = ep["steps"]
-        for key in sorted(steps):
-            v = np.asarray(steps[key])
-            if not (key == "action" or key.startswith("action/")) or v.dtype.kind != "f":
-                continue
-            v = v.reshape(len(v), -1)
-            short = key.split("/")[-1]
-            for j in range(v.shape[1]):
-                cols.setdefault(f"{short}[{j}]" if v.shape[1] > 1 else short, []).append(v[:, j])
-        if grip is not None and grip.source:
-            length = len(next(iter(steps.values())))
-            ctx = expr.EvalContext(steps, ep["episode_metadata"], length)
-            cols.setdefault("raw gripper", []).append(
-                expr.parse(grip.source).evaluate(ctx).reshape(-1)
-            )
-    return {k: np.concatenate(v) for k, v in cols.items()}
-
-
-def standardized_actions(path: str, limit: int = 40) -> np.ndarray:
-    """The standardized actions [N, 7] of a converted dataset."""
-    return np.concatenate([ep["steps"]["action"] for ep in _episodes(path, limit)])
-
-
-def _plot_before_after(data: dict[str, tuple[dict, np.ndarray]], path: str) -> None:
-    """Per dataset (rows): raw action components as stored, the standardized 7-D action, and
-    the gripper before and after its rule."""
-    from oxe_pipeline.plots import ACTION_LABELS, _plt, _save
-
-    plt = _plt()
-    fig, axes = plt.subplots(len(data), 3, figsize=(15, 3.2 * len(data)), squeeze=False)
-    for row, (name, (raw, std)) in enumerate(data.items()):
-        labels = [k for k in raw if k != "raw gripper"]
-        ax = axes[row, 0]
-        ax.boxplot([raw[k] for k in labels], showfliers=False)
-        ax.set_xticks(range(1, len(labels) + 1), labels, rotation=60, fontsize=6)
-        ax.set_title(f"{name}: raw action as stored", fontsize=9)
-        ax = axes[row, 1]
-        ax.boxplot([std[:, j] for j in range(std.shape[1])], showfliers=False)
-        ax.set_xticks(range(1, std.shape[1] + 1), ACTION_LABELS[: std.shape[1]], fontsize=7)
-        ax.set_title(f"{name}: standardized", fontsize=9)
-        ax = axes[row, 2]
-        if "raw gripper" in raw:
-            ax.hist(raw["raw gripper"], bins=30, alpha=0.6, label="raw signal")
-        ax.hist(std[:, -1], bins=30, alpha=0.6, label="standardized (1 = open)")
-        ax.set_title(f"{name}: gripper", fontsize=9)
-        ax.legend(fontsize=7)
-        for a in axes[row]:
-            a.tick_params(labelsize=7)
-    fig.tight_layout()
-    _save(fig, path)
-
-
-def _plot_losses(metrics: dict[str, list], path: str) -> None:
-    from oxe_pipeline.plots import _plt, _save
-
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    for label, rows in metrics.items():
-        axes[0].plot([r["step"] for r in rows], [r["loss"] for r in rows], label=label, alpha=0.8)
-        val = [r for r in rows if "val_loss" in r]
-        axes[1].plot(
-            [r["step"] for r in val], [r["val_loss"] for r in val], marker="o", label=label
-        )
-    for ax, title in zip(
-        axes, ("training loss", "validation loss (held-out episodes)"), strict=True
-    ):
-        ax.set_title(title)
-        ax.set_xlabel("step")
-        ax.set_yscale("log")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    _save(fig, path)
-
-
-def _plot_eval(s: dict, path: str) -> None:
-    from oxe_pipeline.plots import _plt, _save
-
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    labels = ["curated", "unaligned", "mean_action"]
-    names = ["curated", "unaligned\ngripper", "mean\naction"]
-    for ax, metric, title in zip(
-        axes,
-        ("action_mse", "gripper_accuracy"),
-        ("action error (normalized MSE, lower is better)", "gripper accuracy (higher is better)"),
-        strict=True,
-    ):
-        means = [s[k][metric]["mean"] for k in labels]
-        errs = [s[k][metric]["spread"] / 2 for k in labels]
-        ax.bar(names, means, yerr=errs, capsize=6, color=["tab:green", "tab:orange", "tab:gray"])
-        ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    _save(fig, path)
-
-
-def write_report(out_dir: str, r: dict[str, Any]) -> str:
-    """DIR/report.md from the run's results (every number is from this run)."""
-    s, c = r["summary"], r["choice"]
-    lines = [
-        "# oxe-pipeline demo report",
-        "",
-        f"Generated by `oxe demo` in {r['timings']['total'] / 60:.1f} minutes on this machine. Every number below comes from this run.",
-        "",
-        "## What ran",
-        "",
-        f"- Raw samples in the real RLDS schemas of {', '.join(f'`{n}`' for n in r['datasets'])} "
-        "(different camera keys, image sizes, action layouts and gripper conventions), generated with no download.",
-        "- Converted to the standard schema with Apache Beam, once with gripper alignment and once without (`--no-gripper-alignment`).",
-        (
-            "- The real BridgeData V2 sample was converted too (statistics below)."
-            if r.get("real_bridge")
-            else "- The real Bridge sample was not found (../shared absent), so it was skipped."
-        ),
-        f"- Model: **{c['model']}**, primary camera {c['image_size'][0]}x{c['image_size'][1]}, wrist {c['wrist_size'][0]}x{c['wrist_size'][1]}, "
-        f"batch {c['batch_size']}, **{c['steps']} steps per run**, {c['runs']} runs (curated and unaligned, two seeds each). "
-        f"The demo chose these to fit its time budget on this CPU ({c['why']}).",
-        "",
-        "## Datasets",
-        "",
-        "| dataset | episodes | transitions | episode length (min/median/max) | language frames | wrist camera | gripper open / closed |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for name, st in r["statistics"].items():
-        el, g = st["episode_length"], st["gripper"]
-        lines.append(
-            f"| {name} | {st['num_trajectories']} | {st['num_transitions']} | {el['min']}/{el['median']:g}/{el['max']} | "
-            f"{st['language_frame_share']:.0%} | {st['wrist_share']:.0%} | {g.get('open_share', 0):.0%} / {g.get('closed_share', 0):.0%} |"
-        )
-    lines += [
-        "",
-        "Action histograms per dataset, with the gripper as each dataset stores it and after standardization "
-        "(left: the raw action components as each dataset stores them; middle: the standardized 7-D action; right: the raw gripper signal and the standardized gripper, 1 = open):",
-        "",
-        "![actions](plots/actions_before_after.png)",
-        "",
-        "## Mixture",
-        "",
-        "| dataset | target share | realized share (stream sample) |",
-        "|---|---|---|",
-    ]
-    for sh in r["stream"]["shares"]:
-        lines.append(f"| {sh['name']} | {sh['target']:.1%} | {sh['realized']:.1%} |")
-    lines += [
-        "",
-        f"Stream: {r['stream']['samples_per_s']:.0f} samples/s, peak RSS {r['stream']['peak_rss_mb']:.0f} MB.",
-        "",
-        "![shares](plots/mixture_shares.png)",
-        "",
-        "Some samples from the stream (history frames, goal image, wrist view, instruction):",
-        "",
-        "![samples](plots/samples.png)",
-        "",
-        "## Training",
-        "",
-        "![losses](plots/loss_curves.png)",
-        "",
-        "## Evaluation on held-out episodes",
-        "",
-        "Action error: mean squared error of the first predicted action's translation and rotation, each dimension divided by the "
-        "dataset's standard deviation. Gripper accuracy: the predicted gripper agrees with the recorded one on open (> 0.5) or closed. "
-        "Mean +- half the spread across the two seeds.",
-        "",
-        "| policy | action error | gripper accuracy |",
-        "|---|---|---|",
-    ]
-    for label, key in (
-        ("trained, curated (aligned gripper)", "curated"),
-        ("trained, gripper alignment off", "unaligned"),
-        ("mean-action baseline", "mean_action"),
-    ):
-        m, a = s[key]["action_mse"], s[key]["gripper_accuracy"]
-        lines.append(
-            f"| {label} | {m['mean']:.3f} +- {m['spread'] / 2:.3f} | {a['mean']:.1%} +- {a['spread'] / 2:.1%} |"
-        )
-    lines += [
-        "",
-        "Per dataset (mean over seeds):",
-        "",
-        "| dataset | curated error | curated gripper | unaligned gripper | mean-action error |",
-        "|---|---|---|---|---|",
-    ]
-    for n in s["curated"]["datasets"]:
-        lines.append(
-            f"| {n} | {s['curated']['datasets'][n]['action_mse']:.3f} | {s['curated']['datasets'][n]['gripper_accuracy']:.1%} | "
-            f"{s['unaligned']['datasets'][n]['gripper_accuracy']:.1%} | {s['mean_action']['datasets'][n]['action_mse']:.3f} |"
-        )
-    v = s["verdict"]
-    lines += [
-        "",
-        "![evaluation](plots/evaluation.png)",
-        "",
-        "Verdict (by more than the spread across seeds):",
-        f"- curated beats the mean-action baseline on action error: **{'yes' if v['beats_mean_action_on_error'] else 'no'}**",
-        f"- curated beats the unaligned-gripper run on gripper accuracy: **{'yes' if v['beats_unaligned_on_gripper'] else 'no'}**",
-        f"- curated beats the mean-action baseline on gripper accuracy: **{'yes' if v['beats_mean_action_on_gripper'] else 'no'}**",
-        "",
-        "Gripper alignment changes only the gripper dimension, so on translation and rotation the "
-        "curated and unaligned runs should be alike: their action errors differ by "
-        f"{v['motion_error_vs_unaligned']:+.3f}, "
-        + (
-            "within the seeds' spread."
-            if v["motion_error_within_spread"]
-            else "more than the seeds' spread (more training steps would settle it)."
-        ),
-        "",
-    ]
-    if "real bridge_dataset" in r["statistics"]:
-        lines += [
-            "## The real Bridge sample, standardized",
-            "",
-            "![real](plots/real_bridge_statistics.png)",
-            "",
-        ]
-    path = os.path.join(out_dir, "report.md")
-    with open(path, "w") as f:
-        f.write("\n".join(lines))
-    return path
