@@ -46,7 +46,7 @@ class OctoPolicy:
     @classmethod
     def load(cls, run_dir: str, step: int | None = None) -> OctoPolicy:
         """The policy of a run's checkpoint (the latest unless ``step``)."""
-        from octo_train.train import restore_params
+        from octo_train.checkpoints import restore_params
 
         params, meta = restore_params(run_dir, step)
         model = dict(meta["model"])

@@ -18,11 +18,22 @@ from typing import Any
 
 import numpy as np
 
+from octo_train.checkpoints import (
+    checkpoint_manager,
+    merge_pretrained,
+    restore_checkpoint,
+    restore_params,
+    save_checkpoint,
+)
 from octo_train.config import ModelConfig, TrainConfig, model_config
+from octo_train.metrics import (
+    log_metrics,
+    tensorboard_writer,
+    truncate_metrics,
+)
 from octo_train.model import ModelSpec, Octo, count_params, model_inputs
 
 RUN_FILE = "run.json"
-METRICS_FILE = "metrics.jsonl"
 
 
 def spec_from_manifest(manifest: dict[str, Any], text_dim: int) -> ModelSpec:
@@ -193,83 +204,6 @@ def prepare(batch: dict[str, Any], spec: ModelSpec, encoder) -> tuple[dict, np.n
     return inputs, batch["action"], mask
 
 
-# ----------------------------------------------------------------------------- checkpoints
-
-
-def checkpoint_manager(run_dir: str, keep: int):
-    import orbax.checkpoint as ocp
-
-    return ocp.CheckpointManager(
-        os.path.abspath(os.path.join(run_dir, "checkpoints")),
-        options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=True),
-    )
-
-
-def save_checkpoint(mngr, step: int, params, opt_state, meta: dict[str, Any]) -> None:
-    import orbax.checkpoint as ocp
-
-    mngr.save(
-        step,
-        args=ocp.args.Composite(
-            state=ocp.args.StandardSave({"params": params, "opt_state": opt_state}),
-            meta=ocp.args.JsonSave(meta),
-        ),
-    )
-    mngr.wait_until_finished()
-
-
-def restore_checkpoint(mngr, step: int, params_like, opt_like):
-    import orbax.checkpoint as ocp
-
-    abstract = {"params": params_like, "opt_state": opt_like}
-    restored = mngr.restore(
-        step,
-        args=ocp.args.Composite(
-            state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()
-        ),
-    )
-    return restored["state"]["params"], restored["state"]["opt_state"], restored["meta"]
-
-
-def restore_params(run_dir: str, step: int | None = None) -> tuple[Any, dict[str, Any]]:
-    """Parameters and metadata of a run's checkpoint (latest by default), without its optimizer."""
-    import orbax.checkpoint as ocp
-
-    mngr = checkpoint_manager(run_dir, keep=100)
-    step = mngr.latest_step() if step is None else step
-    if step is None:
-        raise FileNotFoundError(f"{run_dir}: no checkpoint")
-    meta = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
-    restored = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))
-    return restored["state"]["params"], meta
-
-
-# ---------------------------------------------------------------------------- finetuning
-
-
-def merge_pretrained(fresh, pretrained) -> tuple[Any, list[str], list[str]]:
-    """Copy every pretrained parameter whose path and shape the new model shares; the rest stay
-    freshly initialized. Returns (params, kept paths, re-initialized paths)."""
-    import jax
-
-    flat_pre = {
-        jax.tree_util.keystr(p): v for p, v in jax.tree_util.tree_flatten_with_path(pretrained)[0]
-    }
-    kept, fresh_paths = [], []
-
-    def pick(path, new):
-        key = jax.tree_util.keystr(path)
-        old = flat_pre.get(key)
-        if old is not None and tuple(old.shape) == tuple(new.shape):
-            kept.append(key)
-            return np.asarray(old)
-        fresh_paths.append(key)
-        return new
-
-    merged = jax.tree_util.tree_map_with_path(pick, fresh)
-    return merged, kept, fresh_paths
-
-
 # ------------------------------------------------------------------------------ the loop
 
 
@@ -346,9 +280,9 @@ def train(
     if latest is not None:
         params, opt_state, meta = restore_checkpoint(mngr, latest, params, opt_state)
         start_step, start_sample = int(meta["step"]), int(meta["stream"]["samples"])
-        _truncate_metrics(run_dir, start_step)
+        truncate_metrics(run_dir, start_step)
     elif resume:  # killed before its first checkpoint: start over, logging each step once
-        _truncate_metrics(run_dir, 0)
+        truncate_metrics(run_dir, 0)
     if latest is None and init_from:
         pre_params, _ = restore_params(init_from)
         params, kept, reinit = merge_pretrained(params, pre_params)
@@ -380,7 +314,7 @@ def train(
 
     stream_kwargs = {"batch_size": train_cfg.batch_size, **(stream_overrides or {})}
     val_batches = _validation_batches(manifest, spec, encoder, train_cfg, stream_kwargs)
-    writer = _tensorboard(run_dir)
+    writer = tensorboard_writer(run_dir)
     first_loss = last_loss = val_loss = None
     t_start = time.perf_counter()
     samples_done = 0
@@ -422,7 +356,7 @@ def train(
                     val_loss = _evaluate(learner, params, val_batches, step)
                     record["val_loss"] = val_loss
                     t_log = time.perf_counter()  # evaluation time is not training throughput
-                _log(run_dir, writer, record)
+                log_metrics(run_dir, writer, record)
                 bar.set_postfix(loss=f"{loss:.4f}", lr=f"{record['lr']:.2e}", sps=f"{rate:.1f}")
             bar.update(1)
             if (step + 1) % train_cfg.checkpoint_every == 0 or step + 1 == train_cfg.steps:
@@ -536,48 +470,3 @@ def _evaluate(learner, params, batches, step) -> float:
         for j, (i, a, m) in enumerate(batches)
     ]
     return float(np.mean(losses))
-
-
-def _tensorboard(run_dir: str):
-    try:
-        from tensorboardX import SummaryWriter
-    except ImportError:
-        return None
-    return SummaryWriter(os.path.join(run_dir, "tensorboard"))
-
-
-def _log(run_dir: str, writer, record: dict[str, Any]) -> None:
-    with open(os.path.join(run_dir, METRICS_FILE), "a") as f:
-        f.write(json.dumps(record) + "\n")
-    if writer is not None:
-        for k, v in record.items():
-            if k != "step":
-                writer.add_scalar(k, v, record["step"])
-        writer.flush()
-
-
-def _truncate_metrics(run_dir: str, step: int) -> None:
-    """On resume, drop metrics logged after the checkpoint (they will be logged again)."""
-    path = os.path.join(run_dir, METRICS_FILE)
-    if not os.path.exists(path):
-        return
-    keep = []
-    with open(path) as f:
-        for line in f:
-            try:
-                if json.loads(line)["step"] <= step:
-                    keep.append(line)
-            except (ValueError, KeyError):  # a line cut off by a kill
-                continue
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        f.writelines(keep)
-    os.replace(tmp, path)
-
-
-def read_metrics(run_dir: str) -> list[dict[str, Any]]:
-    path = os.path.join(run_dir, METRICS_FILE)
-    if not os.path.exists(path):
-        return []
-    with open(path) as f:
-        return [json.loads(line) for line in f if line.strip()]

@@ -194,7 +194,8 @@ def run_demo(
         f"5/6 train on the CPU: curated and unaligned mixtures, seeds {', '.join(map(str, seeds))}"
     )
     from octo_train.config import TrainConfig
-    from octo_train.train import read_metrics, train
+    from octo_train.metrics import read_metrics
+    from octo_train.train import train
 
     runs = [(kind, seed) for seed in seeds for kind in ("curated", "unaligned")]
     overrides = {"diffusion_samples": DIFFUSION_SAMPLES}

@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 from oxe_cli import OXE, oxe
 
+from octo_train import checkpoints
 from octo_train import train as T
 from octo_train.config import TrainConfig, model_config
+from octo_train.metrics import read_metrics
 from octo_train.policy import OctoPolicy
 from octo_train.text import text_encoder
 from oxe_pipeline import manifest as M
@@ -58,10 +60,10 @@ def test_checkpoint_round_trips_bit_exactly(fixed_batch, tmp_path):
     params, opt = learner.init()
     for step in range(3):
         params, opt, _ = learner.train_step(params, opt, step, inputs, actions, mask)
-    mngr = T.checkpoint_manager(str(tmp_path), keep=2)
-    T.save_checkpoint(mngr, 3, params, opt, {"step": 3, "stream": {"samples": 12}})
+    mngr = checkpoints.checkpoint_manager(str(tmp_path), keep=2)
+    checkpoints.save_checkpoint(mngr, 3, params, opt, {"step": 3, "stream": {"samples": 12}})
     fresh_p, fresh_o = learner.init(seed=99)
-    p2, o2, meta = T.restore_checkpoint(mngr, 3, fresh_p, fresh_o)
+    p2, o2, meta = checkpoints.restore_checkpoint(mngr, 3, fresh_p, fresh_o)
     for a, b in zip(
         jax.tree_util.tree_leaves((params, opt)), jax.tree_util.tree_leaves((p2, o2)), strict=True
     ):
@@ -80,8 +82,8 @@ def test_resume_gives_the_same_next_losses(mixed_manifest, tmp_path):
     run(tmp_path / "a", 6)
     run(tmp_path / "b", 3)
     run(tmp_path / "b", 6, resume=True)
-    a = {r["step"]: r["loss"] for r in T.read_metrics(str(tmp_path / "a"))}
-    b = {r["step"]: r["loss"] for r in T.read_metrics(str(tmp_path / "b"))}
+    a = {r["step"]: r["loss"] for r in read_metrics(str(tmp_path / "a"))}
+    b = {r["step"]: r["loss"] for r in read_metrics(str(tmp_path / "b"))}
     assert sorted(b) == [1, 2, 3, 4, 5, 6]
     for step in (4, 5, 6):
         assert a[step] == b[step], step
@@ -114,7 +116,7 @@ def test_oxe_train_runs_and_its_loss_falls(mixed_manifest, tmp_path):
         "hash",
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
-    metrics = T.read_metrics(str(out))
+    metrics = read_metrics(str(out))
     losses = [r["loss"] for r in metrics]
     assert np.mean(losses[-10:]) < np.mean(losses[:10])
     assert any("val_loss" in r for r in metrics) and sorted(os.listdir(out / "checkpoints")) == [

@@ -1,0 +1,55 @@
+"""A run's metrics: one JSON line per logged step in RUN_DIR/metrics.jsonl, mirrored to
+TensorBoard when tensorboardX is installed."""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any
+
+METRICS_FILE = "metrics.jsonl"
+
+
+def tensorboard_writer(run_dir: str):
+    try:
+        from tensorboardX import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(os.path.join(run_dir, "tensorboard"))
+
+
+def log_metrics(run_dir: str, writer, record: dict[str, Any]) -> None:
+    with open(os.path.join(run_dir, METRICS_FILE), "a") as f:
+        f.write(json.dumps(record) + "\n")
+    if writer is not None:
+        for k, v in record.items():
+            if k != "step":
+                writer.add_scalar(k, v, record["step"])
+        writer.flush()
+
+
+def truncate_metrics(run_dir: str, step: int) -> None:
+    """On resume, drop metrics logged after the checkpoint (they will be logged again)."""
+    path = os.path.join(run_dir, METRICS_FILE)
+    if not os.path.exists(path):
+        return
+    keep = []
+    with open(path) as f:
+        for line in f:
+            try:
+                if json.loads(line)["step"] <= step:
+                    keep.append(line)
+            except (ValueError, KeyError):  # a line cut off by a kill
+                continue
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.writelines(keep)
+    os.replace(tmp, path)
+
+
+def read_metrics(run_dir: str) -> list[dict[str, Any]]:
+    path = os.path.join(run_dir, METRICS_FILE)
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
