@@ -41,10 +41,9 @@ def truncate_metrics(run_dir: str, step: int) -> None:
                     keep.append(line)
             except (ValueError, KeyError):  # a line cut off by a kill
                 continue
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        f.writelines(keep)
-    os.replace(tmp, path)
+    from oxe_pipeline.rlds import write_bytes_atomically
+
+    write_bytes_atomically(path, "".join(keep).encode())
 
 
 def read_metrics(run_dir: str) -> list[dict[str, Any]]:

@@ -72,10 +72,7 @@ def _stats_path(staging_dir: str, shard_name: str) -> str:
 
 
 def save_accumulator(path: str, acc: stats.StatsAccumulator) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "wb") as f:
-        pickle.dump(acc, f, protocol=pickle.HIGHEST_PROTOCOL)
-    os.replace(tmp, path)
+    rlds.write_bytes_atomically(path, pickle.dumps(acc, protocol=pickle.HIGHEST_PROTOCOL))
 
 
 def load_accumulator(path: str) -> stats.StatsAccumulator:
@@ -261,7 +258,4 @@ def load_marker(staging_dir: str, shard_name: str, fingerprint: str) -> dict | N
 
 
 def _write_text(path: str, text: str) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    rlds.write_bytes_atomically(path, text.encode(), durable=False)

@@ -304,12 +304,25 @@ def read_json(path: str) -> Any:
         return json.load(f)
 
 
+def write_bytes_atomically(path: str, data: bytes, *, durable: bool = True) -> None:
+    """Write ``data`` to ``path`` through ``PATH.tmp-XXXXXXXX`` and a rename, so ``path`` is
+    never half-written; the temporary file is removed on failure. ``durable`` fsyncs first
+    (off for files rewritten constantly, like progress counters)."""
+    tmp = f"{path}.tmp-{uuid.uuid4().hex[:8]}"
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            if durable:
+                f.flush()
+                os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
 def write_json_atomically(path: str, obj: Any) -> None:
     """Write JSON via a temporary file and a rename (never a half-written file)."""
-    tmp = f"{path}.tmp-{uuid.uuid4().hex[:8]}"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2, sort_keys=True)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    text = json.dumps(obj, indent=2, sort_keys=True) + "\n"
+    write_bytes_atomically(path, text.encode())

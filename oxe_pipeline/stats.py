@@ -16,6 +16,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import hashlib
+import io
 import json
 import os
 import re
@@ -325,9 +326,9 @@ def write_table(path: str, doc: dict[str, Any]) -> None:
                     "normalized": bool(st.get("mask", [True] * (d + 1))[d]),
                 }
             )
-    tmp = f"{path}.tmp"
-    pl.DataFrame(rows).write_parquet(tmp)
-    os.replace(tmp, path)
+    buf = io.BytesIO()
+    pl.DataFrame(rows).write_parquet(buf)
+    rlds.write_bytes_atomically(path, buf.getvalue())
 
 
 def compute_statistics(path: str) -> dict[str, Any]:
