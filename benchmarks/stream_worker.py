@@ -31,7 +31,7 @@ def main() -> None:
         for _ in range(args.batches * settings.batch_size):
             f, _ = source.next()
             needed = {}
-            for r in ("primary", "wrist"):
+            for r in manifest.CAMERA_ROLES:
                 for x in (f["obs"][r] or []) + [f["goal"][r]]:
                     if x is not None:
                         needed[(id(x), r)] = (x, settings.image_sizes[r])

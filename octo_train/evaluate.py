@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from oxe_pipeline import frames
+from oxe_pipeline import frames, trajectory
 
 
 def episodes_as_samples(path: str, spec, *, max_steps: int | None = None) -> list[dict[str, Any]]:
@@ -42,13 +42,13 @@ def episodes_as_samples(path: str, spec, *, max_steps: int | None = None) -> lis
                     else None
                 )
             text = steps["language_instruction"][0].decode()
+            history, history_pad = trajectory.history_indices(n, spec.window)
             for t in (
                 range(n)
                 if max_steps is None
                 else np.linspace(0, n - 1, min(n, max_steps)).astype(int)
             ):
-                window = [max(t - i, 0) for i in range(spec.window - 1, -1, -1)]
-                pad = np.array([t - i >= 0 for i in range(spec.window - 1, -1, -1)])
+                window, pad = history[t], history_pad[t]
                 # one task at a time, as in training (task augmentation keeps one of the two):
                 # the instruction when there is one, else the episode's last frame as the goal
                 obs, task = {"timestep_pad_mask": pad}, {"language_instruction": text}

@@ -126,8 +126,7 @@ def run_fingerprint(
     layout, the output-affecting options, and the source's metadata and shard sizes."""
     source_meta = {}
     for name in ("dataset_info.json", "features.json"):
-        with open(os.path.join(source.path, name), "rb") as f:
-            source_meta[name] = hashlib.sha256(f.read()).hexdigest()
+        source_meta[name] = rlds.file_sha256(os.path.join(source.path, name))
     shards = {
         split: [(os.path.basename(s.path), os.path.getsize(s.path)) for s in refs]
         for split, refs in source.shards.items()

@@ -19,7 +19,7 @@ from oxe_pipeline.settings_files import check_keys
 MANIFEST_VERSION = 1
 
 
-CAMERA_ROLES = ("primary", "wrist")
+CAMERA_ROLES = ("primary", "wrist")  # the cameras the stream delivers, in batch order
 CAMERA_OFF = "off"  # image_sizes = {wrist = "off"}: that camera is not streamed
 
 
@@ -53,7 +53,7 @@ class StreamSettings:
     shuffle_buffer: int = 100_000
     normalization: str = "normal"
     image_sizes: dict[str, tuple[int, int]] = dataclasses.field(
-        default_factory=lambda: {"primary": (256, 256), "wrist": (128, 128)}
+        default_factory=lambda: {r: schema.DEFAULT_IMAGE_SIZES[r] for r in CAMERA_ROLES}
     )
     augment: bool = True
     image_format: str = "uint8"

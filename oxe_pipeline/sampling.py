@@ -78,11 +78,12 @@ def _to_uint8(img: np.ndarray) -> np.ndarray:
 
 def save_grid(batch: dict[str, np.ndarray], path: str, rows: int = 6) -> str:
     """One row per sample: history frames, the goal image, the instruction and dataset."""
+    from oxe_pipeline.manifest import CAMERA_ROLES
     from oxe_pipeline.plots import _plt, _save
 
     plt = _plt()
     n = min(rows, len(batch["dataset_name"]))
-    roles = [r for r in ("primary", "wrist") if f"observation/image_{r}" in batch]
+    roles = [r for r in CAMERA_ROLES if f"observation/image_{r}" in batch]
     main = roles[0]  # the primary camera, or the wrist when the primary is not streamed
     extra = list(roles[1:])
     w = batch[f"observation/image_{main}"].shape[1]

@@ -244,8 +244,7 @@ def dataset_fingerprint(
     that standardizer. ``known`` (name -> {size, mtime, sha256}) lets unchanged shards (same size
     and mtime, as after a move) skip re-hashing. Returns (fingerprint, shard table)."""
     info = rlds.read_json(os.path.join(path, "dataset_info.json"))
-    with open(os.path.join(path, "features.json"), "rb") as f:
-        features = hashlib.sha256(f.read()).hexdigest()
+    features = rlds.file_sha256(os.path.join(path, "features.json"))
     splits = [(s["name"], s.get("shardLengths")) for s in info.get("splits", [])]
     table = {}
     for name in shard_files(path):

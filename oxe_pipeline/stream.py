@@ -34,10 +34,7 @@ import numpy as np
 
 from oxe_pipeline import frames, rlds, tfrecord, trajectory
 from oxe_pipeline.errors import OxeError
-from oxe_pipeline.manifest import StreamSettings, settings_of
-
-CAMERAS = ("primary", "wrist")
-
+from oxe_pipeline.manifest import CAMERA_ROLES, StreamSettings, settings_of
 
 # --------------------------------------------------------------------------- episode access
 
@@ -155,9 +152,9 @@ class DatasetFrames:
         has_language = bool(meta.get("episode_metadata/has_language", any(language)))
         has = {  # a camera the manifest's image_sizes leave out is not streamed
             r: bool(meta.get(f"episode_metadata/has_image_{r}", False)) and r in s.image_sizes
-            for r in CAMERAS
+            for r in CAMERA_ROLES
         }
-        images = {r: steps.get(f"observation/image_{r}") for r in CAMERAS}
+        images = {r: steps.get(f"observation/image_{r}") for r in CAMERA_ROLES}
 
         goals = (
             trajectory.uniform_goal_indices(length, rng)
@@ -187,10 +184,11 @@ class DatasetFrames:
                         ]
                         if has[r]
                         else None
-                        for r in CAMERAS
+                        for r in CAMERA_ROLES
                     },
                     "goal": {
-                        r: images[r][goals[t]] if has[r] and use_goal[t] else None for r in CAMERAS
+                        r: images[r][goals[t]] if has[r] and use_goal[t] else None
+                        for r in CAMERA_ROLES
                     },
                     "timestep_pad_mask": pad[t],
                     "proprio": np.where(pad[t][:, None], proprio[hist[t]], 0.0).astype(np.float32),
@@ -283,7 +281,7 @@ def _allocate(
     w = settings.window
     dtype = np.float32 if settings.image_format == "float" else np.uint8
     out: dict[str, Any] = {}
-    for role in CAMERAS:
+    for role in CAMERA_ROLES:
         if role not in settings.image_sizes:
             continue
         h, wd = settings.image_sizes[role]
@@ -312,7 +310,7 @@ def _store(dst: np.ndarray, img: np.ndarray, size, aug, as_float: bool) -> None:
 
 
 # uniforms one sample's augmentation consumes: (obs, goal) x cameras
-SAMPLE_DRAWS = 2 * len(CAMERAS) * frames.AUGMENT_DRAWS
+SAMPLE_DRAWS = 2 * len(CAMERA_ROLES) * frames.AUGMENT_DRAWS
 
 
 def materialize(
@@ -336,7 +334,7 @@ def materialize(
         return cache[key]
 
     k = frames.AUGMENT_DRAWS
-    for c, role in enumerate(CAMERAS):
+    for c, role in enumerate(CAMERA_ROLES):
         if role not in settings.image_sizes:
             continue
         size = settings.image_sizes[role]
