@@ -23,49 +23,43 @@ def episodes_as_samples(path: str, spec, *, max_steps: int | None = None) -> lis
     samples (decoded, resized, no augmentation) with the recorded action."""
     from oxe_pipeline import rlds
 
-    source = rlds.open_source(path)
-    parser = rlds.EpisodeParser(source.features)
     sizes = dict(spec.cameras)
     out = []
-    for shard in source.shards[source.splits[0]]:
-        for record in rlds.read_records(shard.path):
-            ep = parser.parse(record)
-            steps, meta = ep["steps"], ep["episode_metadata"]
-            n = len(steps["action"])
-            images = {}
-            for role, size in sizes.items():
-                has = bool(meta.get(f"episode_metadata/has_image_{role}", False))
-                raw = steps.get(f"observation/image_{role}")
-                images[role] = (
-                    [frames.process_image(frames.decode(b), size, None) for b in raw]
-                    if has and raw is not None
-                    else None
-                )
-            text = steps["language_instruction"][0].decode()
-            history, history_pad = trajectory.history_indices(n, spec.window)
-            for t in (
-                range(n)
-                if max_steps is None
-                else np.linspace(0, n - 1, min(n, max_steps)).astype(int)
-            ):
-                window, pad = history[t], history_pad[t]
-                # one task at a time, as in training (task augmentation keeps one of the two):
-                # the instruction when there is one, else the episode's last frame as the goal
-                obs, task = {"timestep_pad_mask": pad}, {"language_instruction": text}
-                for role in sizes:
-                    if images[role] is not None:
-                        obs[f"image_{role}"] = np.stack([images[role][i] for i in window])
-                        if not text:
-                            task[f"image_{role}"] = images[role][-1]
-                out.append(
-                    {
-                        "obs": obs,
-                        "task": task,
-                        "action": steps["action"][t],
-                        "episode": meta["episode_metadata/source_episode"],
-                        "t": t,
-                    }
-                )
+    for ep in rlds.iter_episodes(path):
+        steps, meta = ep["steps"], ep["episode_metadata"]
+        n = len(steps["action"])
+        images = {}
+        for role, size in sizes.items():
+            has = bool(meta.get(f"episode_metadata/has_image_{role}", False))
+            raw = steps.get(f"observation/image_{role}")
+            images[role] = (
+                [frames.process_image(frames.decode(b), size, None) for b in raw]
+                if has and raw is not None
+                else None
+            )
+        text = steps["language_instruction"][0].decode()
+        history, history_pad = trajectory.history_indices(n, spec.window)
+        for t in (
+            range(n) if max_steps is None else np.linspace(0, n - 1, min(n, max_steps)).astype(int)
+        ):
+            window, pad = history[t], history_pad[t]
+            # one task at a time, as in training (task augmentation keeps one of the two):
+            # the instruction when there is one, else the episode's last frame as the goal
+            obs, task = {"timestep_pad_mask": pad}, {"language_instruction": text}
+            for role in sizes:
+                if images[role] is not None:
+                    obs[f"image_{role}"] = np.stack([images[role][i] for i in window])
+                    if not text:
+                        task[f"image_{role}"] = images[role][-1]
+            out.append(
+                {
+                    "obs": obs,
+                    "task": task,
+                    "action": steps["action"][t],
+                    "episode": meta["episode_metadata/source_episode"],
+                    "t": t,
+                }
+            )
     return out
 
 

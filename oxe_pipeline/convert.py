@@ -108,11 +108,9 @@ def output_layout(
 
 
 def _peek_proprio_dim(std: Standardizer, source: rlds.SourceDataset) -> int:
-    parser = rlds.EpisodeParser(source.features)
-    for shards in source.shards.values():
-        for shard in shards:
-            for record in rlds.read_records(shard.path, 0, 1):
-                return std.standardize(parser.parse(record))["proprio"].shape[1]
+    for split in source.splits:
+        for episode in rlds.iter_episodes(source, split, limit=1):
+            return std.standardize(episode)["proprio"].shape[1]
     raise SourceError(f"source {source.path} holds no episode to read the proprio size from")
 
 

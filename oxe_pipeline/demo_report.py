@@ -8,19 +8,7 @@ from typing import Any
 
 import numpy as np
 
-
-def _episodes(path: str, limit: int):
-    from oxe_pipeline import rlds
-
-    source = rlds.open_source(path)
-    parser = rlds.EpisodeParser(source.features)
-    n = 0
-    for shard in source.shards[source.splits[0]]:
-        for record in rlds.read_records(shard.path):
-            yield parser.parse(record)
-            n += 1
-            if n >= limit:
-                return
+from oxe_pipeline import rlds
 
 
 def raw_action_columns(source_path: str, std, limit: int = 40) -> dict[str, np.ndarray]:
@@ -31,7 +19,7 @@ def raw_action_columns(source_path: str, std, limit: int = 40) -> dict[str, np.n
 
     grip = next((p for _, p, _ in std.action.parts if hasattr(p, "rule")), None)
     cols: dict[str, list] = {}
-    for ep in _episodes(source_path, limit):
+    for ep in rlds.iter_episodes(source_path, limit=limit):
         steps = ep["steps"]
         for key in sorted(steps):
             v = np.asarray(steps[key])
@@ -52,7 +40,7 @@ def raw_action_columns(source_path: str, std, limit: int = 40) -> dict[str, np.n
 
 def standardized_actions(path: str, limit: int = 40) -> np.ndarray:
     """The standardized actions [N, 7] of a converted dataset."""
-    return np.concatenate([ep["steps"]["action"] for ep in _episodes(path, limit)])
+    return np.concatenate([ep["steps"]["action"] for ep in rlds.iter_episodes(path, limit=limit)])
 
 
 def plot_before_after(data: dict[str, tuple[dict, np.ndarray]], path: str) -> None:

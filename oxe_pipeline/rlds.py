@@ -152,6 +152,24 @@ def open_source(path: str) -> SourceDataset:
     return SourceDataset(path, info.name, str(info.version), info.features, shards, file_format)
 
 
+def iter_episodes(
+    source: SourceDataset | str, split: str | None = None, limit: int | None = None
+) -> Iterator[dict[str, dict[str, Any]]]:
+    """Parsed episodes (``EpisodeParser.parse`` form, images still encoded) of one split of a
+    TFDS dataset (a path or an opened source), in shard order; ``split`` defaults to the first,
+    ``limit`` stops after that many episodes."""
+    if isinstance(source, str):
+        source = open_source(source)
+    parser = EpisodeParser(source.features)
+    n = 0
+    for shard in source.shards[split or source.splits[0]]:
+        for record in read_records(shard.path):
+            if limit is not None and n >= limit:
+                return
+            yield parser.parse(record)
+            n += 1
+
+
 def read_records(
     path: str, start: int = 0, stop: int | None = None, *, skip_corrupt: bool = False
 ) -> Iterator[bytes]:

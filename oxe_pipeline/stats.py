@@ -185,23 +185,19 @@ def _metadata_of(path: str) -> dict[str, Any]:
 
 def accumulate_split(path: str, split: str) -> StatsAccumulator:
     """Read one split of a standardized dataset (images are never decoded) into an accumulator."""
-    source = rlds.open_source(path)
-    parser = rlds.EpisodeParser(source.features)
     acc = StatsAccumulator(action_encoding=_metadata_of(path).get("action_encoding"))
-    for shard in source.shards[split]:
-        for record in rlds.read_records(shard.path):
-            ep = parser.parse(record)
-            steps, meta = ep["steps"], ep["episode_metadata"]
-            acc.add_episode(
-                steps["action"],
-                steps["observation/proprio"],
-                steps["language_instruction"],
-                bool(meta.get("episode_metadata/has_image_primary", True)),
-                bool(meta.get("episode_metadata/has_image_wrist", False)),
-            )
-            enc = meta.get("episode_metadata/action_encoding")
-            if enc and not acc.action_encoding:
-                acc.action_encoding = enc.decode() if isinstance(enc, bytes) else enc
+    for ep in rlds.iter_episodes(path, split):
+        steps, meta = ep["steps"], ep["episode_metadata"]
+        acc.add_episode(
+            steps["action"],
+            steps["observation/proprio"],
+            steps["language_instruction"],
+            bool(meta.get("episode_metadata/has_image_primary", True)),
+            bool(meta.get("episode_metadata/has_image_wrist", False)),
+        )
+        enc = meta.get("episode_metadata/action_encoding")
+        if enc and not acc.action_encoding:
+            acc.action_encoding = enc.decode() if isinstance(enc, bytes) else enc
     bad = os.path.join(path, "bad_episodes.json")
     if os.path.exists(bad):
         acc.num_skipped = sum(1 for e in rlds.read_json(bad)["episodes"] if e.get("split") == split)
