@@ -14,7 +14,7 @@ import os
 from typing import Any
 
 from mixtures.mixture import Mixture
-from oxe_pipeline import catalog, stats
+from oxe_pipeline import catalog, rlds, stats
 from standardizers import registry
 from standardizers.spec import Rejection, Standardizer
 
@@ -152,13 +152,9 @@ def resolve(
 
 def _from_data(item, path: str) -> ResolvedDataset:
     st, _ = stats.load_statistics(path)
-    conv_path = os.path.join(path, "oxe_conversion.json")
-    encoding = st.get("action_encoding") or "eef_delta"
-    if os.path.exists(conv_path):
-        import json
-
-        with open(conv_path) as f:
-            encoding = json.load(f).get("action_encoding", encoding)
+    encoding = rlds.read_conversion(path).get(
+        "action_encoding", st.get("action_encoding") or "eef_delta"
+    )
     return ResolvedDataset(
         name=item.name,
         multiplier=item.weight,

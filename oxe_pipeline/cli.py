@@ -185,6 +185,8 @@ def _load_standardizer(name: str, spec_file: str | None):
 
 
 def _print_conversion(result) -> None:
+    from oxe_pipeline import schema
+
     click.echo(f"wrote {result.path}")
     for split in result.episodes:
         click.echo(
@@ -212,7 +214,7 @@ def _print_conversion(result) -> None:
         )
     if result.skipped:
         click.secho(
-            f"  skipped {len(result.skipped)} bad episode(s): see {os.path.join(result.path, 'bad_episodes.json')}",
+            f"  skipped {len(result.skipped)} bad episode(s): see {os.path.join(result.path, schema.BAD_EPISODES_FILE)}",
             fg="yellow",
         )
     click.echo(f"  took {result.seconds:.1f} s")

@@ -41,9 +41,6 @@ from oxe_pipeline.errors import EpisodeError, OutputError, SourceError, SpecErro
 from standardizers.spec import Standardizer
 
 PLAN_FILE = "plan.json"
-CONVERSION_FILE = "oxe_conversion.json"
-BAD_EPISODES_FILE = "bad_episodes.json"
-FILTERED_EPISODES_FILE = "filtered_episodes.json"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -482,10 +479,10 @@ def _finalize(
         "schema_version": schema.SCHEMA_VERSION,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    rlds.write_json_atomically(os.path.join(staging_dir, CONVERSION_FILE), conversion)
+    rlds.write_json_atomically(os.path.join(staging_dir, schema.CONVERSION_FILE), conversion)
     if num_filtered:
         rlds.write_json_atomically(
-            os.path.join(staging_dir, FILTERED_EPISODES_FILE),
+            os.path.join(staging_dir, schema.FILTERED_EPISODES_FILE),
             {
                 "dataset": std.name,
                 "field": std.keep_episode_if,
@@ -495,7 +492,7 @@ def _finalize(
         )
     if skipped:
         rlds.write_json_atomically(
-            os.path.join(staging_dir, BAD_EPISODES_FILE),
+            os.path.join(staging_dir, schema.BAD_EPISODES_FILE),
             {"dataset": std.name, "num_skipped": len(skipped), "episodes": skipped},
         )
     per_split = {}

@@ -115,7 +115,7 @@ def build_manifest(
     datasets = []
     excluded = [{"name": n, "reason": r} for n, r in res.excluded]
     for d in res.datasets:
-        conv = rlds.read_json(os.path.join(d.path, "oxe_conversion.json"))
+        conv = rlds.read_conversion(d.path)
         st = d.statistics
         cams = st.get("cameras", {})
         streamed = {

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from oxe_pipeline import tfrecord
+from oxe_pipeline import schema, tfrecord
 from oxe_pipeline.errors import SourceError
 
 TFRECORD = "tfrecord"
@@ -315,6 +315,12 @@ def file_sha256(path: str) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def read_conversion(dataset_dir: str) -> dict[str, Any]:
+    """The ``oxe_conversion.json`` record of a standardized dataset ({} when it has none)."""
+    path = os.path.join(dataset_dir, schema.CONVERSION_FILE)
+    return read_json(path) if os.path.exists(path) else {}
 
 
 def read_json(path: str) -> Any:

@@ -28,6 +28,11 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+# files an oxe-pipeline conversion writes next to the TFDS files of its output
+CONVERSION_FILE = "oxe_conversion.json"  # how it was made: source, standardizer, options, counts
+BAD_EPISODES_FILE = "bad_episodes.json"  # --on-bad-episode skip: what was skipped and why
+FILTERED_EPISODES_FILE = "filtered_episodes.json"  # episodes a standardizer's filter left out
+
 SCHEMA_VERSION = "1.0.0"
 
 GRIPPER_OPEN = 1.0

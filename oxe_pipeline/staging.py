@@ -128,11 +128,12 @@ def describe_existing(final: str) -> str:
             info = json.load(f)
     except ValueError:
         return "a folder with an unreadable dataset_info.json"
-    conv_path = os.path.join(final, "oxe_conversion.json")
-    conv = {}
-    if os.path.exists(conv_path):
-        with open(conv_path) as f:
-            conv = json.load(f)
+    from oxe_pipeline.rlds import read_conversion
+
+    try:
+        conv = read_conversion(final)
+    except ValueError:
+        conv = {}
     what = f"dataset {info.get('name')!r} {info.get('version')}"
     if conv:
         what += f" converted from {conv.get('source_path')} by standardizer {conv.get('standardizer')} {conv.get('standardizer_version')}"
@@ -141,11 +142,11 @@ def describe_existing(final: str) -> str:
 
 def holds_conversion_of(final: str, name: str) -> bool:
     """True when ``final`` is an oxe-pipeline conversion of dataset ``name`` (safe to replace)."""
-    conv = os.path.join(final, "oxe_conversion.json")
+    from oxe_pipeline.rlds import read_conversion
+
     info = os.path.join(final, "dataset_info.json")
     try:
-        with open(conv) as f:
-            standardizer = json.load(f).get("standardizer")
+        standardizer = read_conversion(final).get("standardizer")
         with open(info) as f:
             dataset = json.load(f).get("name")
     except (OSError, ValueError):

@@ -178,14 +178,10 @@ def _gripper_distribution(g: np.ndarray) -> dict[str, Any]:
 # ------------------------------------------------------------------ reading standardized data
 
 
-def _metadata_of(path: str) -> dict[str, Any]:
-    conv = os.path.join(path, "oxe_conversion.json")
-    return rlds.read_json(conv) if os.path.exists(conv) else {}
-
-
 def accumulate_split(path: str, split: str) -> StatsAccumulator:
     """Read one split of a standardized dataset (images are never decoded) into an accumulator."""
-    acc = StatsAccumulator(action_encoding=_metadata_of(path).get("action_encoding"))
+    conversion = rlds.read_conversion(path)
+    acc = StatsAccumulator(action_encoding=conversion.get("action_encoding"))
     for ep in rlds.iter_episodes(path, split):
         steps, meta = ep["steps"], ep["episode_metadata"]
         acc.add_episode(
@@ -198,13 +194,10 @@ def accumulate_split(path: str, split: str) -> StatsAccumulator:
         enc = meta.get("episode_metadata/action_encoding")
         if enc and not acc.action_encoding:
             acc.action_encoding = enc.decode() if isinstance(enc, bytes) else enc
-    bad = os.path.join(path, "bad_episodes.json")
+    bad = os.path.join(path, schema.BAD_EPISODES_FILE)
     if os.path.exists(bad):
         acc.num_skipped = sum(1 for e in rlds.read_json(bad)["episodes"] if e.get("split") == split)
-    conversion = os.path.join(path, "oxe_conversion.json")
-    if os.path.exists(conversion):
-        by_split = rlds.read_json(conversion).get("num_filtered_by_split") or {}
-        acc.num_filtered = int(by_split.get(split, 0))
+    acc.num_filtered = int((conversion.get("num_filtered_by_split") or {}).get(split, 0))
     return acc
 
 
@@ -252,7 +245,7 @@ def dataset_fingerprint(
         else:
             sha = rlds.file_sha256(full)
         table[name] = {"size": st.st_size, "mtime": st.st_mtime_ns, "sha256": sha}
-    conv = _metadata_of(path)
+    conv = rlds.read_conversion(path)
     payload = {
         "features": features,
         "splits": splits,
@@ -282,7 +275,7 @@ def statistics_document(per_split: dict[str, StatsAccumulator], path: str) -> di
             merged.merge(acc)
         top = merged.finalize()
         basis = "+".join(per_split)
-    conv = _metadata_of(path)
+    conv = rlds.read_conversion(path)
     doc = dict(top)
     doc["split_basis"] = basis
     doc["splits"] = {
