@@ -35,6 +35,7 @@ class ResolvedDataset:
     path: str | None = None
     fingerprint: str | None = None
     statistics: dict[str, Any] | None = None
+    estimated: bool = False  # the transition count is an estimate (the catalog says which)
 
 
 @dataclasses.dataclass
@@ -182,6 +183,7 @@ def _from_catalog(item, entry: Standardizer | None) -> ResolvedDataset:
         # the episodes the transition count covers (kuka's successes), else the raw count
         episodes=(info.get("trained_episodes") or info.get("episodes") or {}).get("value"),
         source=f"catalog: {counted['source']}" if counted else "catalog: no count",
+        estimated=bool(counted and counted.get("estimated")),
         has_wrist=has_wrist,
         has_language=has_language,
         action_encoding=entry.action.encoding if entry is not None else "unknown",

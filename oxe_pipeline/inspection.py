@@ -68,7 +68,7 @@ def mixture_report(resolution) -> str:
         src = (
             "data"
             if d.source.startswith("data")
-            else ("catalog (estimate)" if "ESTIMATE" in d.source else "catalog")
+            else ("catalog (estimate)" if d.estimated else "catalog")
         )
         eps = "-" if d.episodes is None else str(d.episodes)
         lines.append(
