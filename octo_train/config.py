@@ -30,6 +30,11 @@ class ModelConfig:
     diffusion_samples: int = 1
     dropout: float = 0.0
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        """The inverse of ``dataclasses.asdict`` after a JSON round trip (lists -> tuples)."""
+        return cls(**{**d, "stem_channels": tuple(d["stem_channels"])})
+
     @property
     def patch_downsample(self) -> int:
         return 2 ** len(self.stem_channels)

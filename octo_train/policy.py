@@ -12,8 +12,6 @@ statistics from the checkpoint (the gripper dimension stays absolute, 1 = open).
 
 from __future__ import annotations
 
-import json
-import os
 from typing import Any
 
 import numpy as np
@@ -49,11 +47,9 @@ class OctoPolicy:
         from octo_train.checkpoints import restore_params
 
         params, meta = restore_params(run_dir, step)
-        model = dict(meta["model"])
-        model["stem_channels"] = tuple(model["stem_channels"])
         return cls(
             params,
-            ModelConfig(**model),
+            ModelConfig.from_dict(meta["model"]),
             ModelSpec.from_dict(meta["spec"]),
             TrainConfig(**meta["train"]),
             meta["statistics"],
@@ -143,5 +139,6 @@ class OctoPolicy:
 
 def describe(run_dir: str) -> dict[str, Any]:
     """run.json of a run (model, training settings, datasets)."""
-    with open(os.path.join(run_dir, "run.json")) as f:
-        return json.load(f)
+    from octo_train.train import read_run
+
+    return read_run(run_dir)

@@ -255,7 +255,7 @@ def train(
             f"{run_dir} already holds a run; pass --resume to continue it or choose another --out"
         )
     if resume and os.path.exists(run_file):
-        saved = json.load(open(run_file))
+        saved = read_run(run_dir)
         model, model_overrides = saved["model"]["name"], _tuple_fields(saved["model"])
         train_cfg = dataclasses.replace(TrainConfig(**saved["train"]), steps=train_cfg.steps)
         if (
@@ -394,12 +394,18 @@ def train(
     )
 
 
+def read_run(run_dir: str) -> dict[str, Any] | None:
+    """A run's run.json (model and training configs, spec, statistics), None if it has none."""
+    from oxe_pipeline.rlds import read_json
+
+    path = os.path.join(run_dir, RUN_FILE)
+    return read_json(path) if os.path.exists(path) else None
+
+
 def pretrained_text_encoder(run_dir: str) -> str | None:
     """The text encoder a finished run was trained with (None when it does not say)."""
-    path = os.path.join(run_dir, RUN_FILE)
-    if not os.path.exists(path):
-        return None
-    return json.load(open(path))["train"].get("text_encoder")
+    run = read_run(run_dir)
+    return run["train"].get("text_encoder") if run else None
 
 
 def _jsonable(x):
@@ -417,10 +423,9 @@ def _pretrained_model(
     kept). A different ``model`` is refused; a different text encoder is allowed and said."""
     from oxe_pipeline.errors import OxeError
 
-    path = os.path.join(init_from, RUN_FILE)
-    if not os.path.exists(path):
+    pre = read_run(init_from)
+    if pre is None:
         raise OxeError(f"--init {init_from}: not a training run (no {RUN_FILE})")
-    pre = json.load(open(path))
     name = pre["model"]["name"]
     if model is not None and model != name:
         raise OxeError(
@@ -437,9 +442,10 @@ def _pretrained_model(
 
 
 def _tuple_fields(model_dict: dict[str, Any]) -> dict[str, Any]:
-    d = {k: v for k, v in model_dict.items() if k != "name"}
-    d["stem_channels"] = tuple(d["stem_channels"])
-    return d
+    """A saved model config -> the overrides that rebuild it from its size name."""
+    cfg = dataclasses.asdict(ModelConfig.from_dict(model_dict))
+    cfg.pop("name")
+    return cfg
 
 
 def _validation_batches(manifest, spec, encoder, cfg: TrainConfig, stream_kwargs):
