@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from oxe_pipeline import frames, trajectory
+from oxe_pipeline import frames, schema, trajectory
 
 
 def episodes_as_samples(path: str, spec, *, max_steps: int | None = None) -> list[dict[str, Any]]:
@@ -37,7 +37,7 @@ def episodes_as_samples(path: str, spec, *, max_steps: int | None = None) -> lis
                 if has and raw is not None
                 else None
             )
-        text = steps["language_instruction"][0].decode()
+        text = schema.as_text(steps["language_instruction"][0])
         history, history_pad = trajectory.history_indices(n, spec.window)
         for t in (
             range(n) if max_steps is None else np.linspace(0, n - 1, min(n, max_steps)).astype(int)

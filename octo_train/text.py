@@ -19,6 +19,8 @@ import threading
 
 import numpy as np
 
+from oxe_pipeline.schema import as_text
+
 
 class TextEncoder:
     """str list -> float32 [N, dim] embeddings, cached per distinct string ("" -> zeros)."""
@@ -34,7 +36,7 @@ class TextEncoder:
         raise NotImplementedError
 
     def __call__(self, texts) -> np.ndarray:
-        texts = [t.decode() if isinstance(t, bytes) else str(t) for t in texts]
+        texts = [as_text(t) for t in texts]
         with self._lock:
             missing = sorted({t for t in texts if t and t not in self._cache})
             if missing:

@@ -21,7 +21,7 @@ def source_episode_id(metadata: dict[str, Any], split: str, index: int) -> str:
     else ``split/index``."""
 
     def text(v):
-        return v.decode("utf-8", "replace") if isinstance(v, bytes) else str(v)
+        return schema.as_text(v, "replace")
 
     parts = [
         text(metadata[k])

@@ -28,6 +28,12 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+
+def as_text(value: Any, errors: str = "strict") -> str:
+    """A string feature value as str: UTF-8 bytes (how TFDS hands them out) or already str."""
+    return value.decode("utf-8", errors) if isinstance(value, bytes) else str(value)
+
+
 # files an oxe-pipeline conversion writes next to the TFDS files of its output
 CONVERSION_FILE = "oxe_conversion.json"  # how it was made: source, standardizer, options, counts
 BAD_EPISODES_FILE = "bad_episodes.json"  # --on-bad-episode skip: what was skipped and why

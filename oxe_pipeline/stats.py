@@ -57,7 +57,7 @@ class StatsAccumulator:
         self.actions.append(np.asarray(action, np.float32))
         self.proprios.append(np.asarray(proprio, np.float32))
         self.lengths.append(int(len(action)))
-        texts = [t.decode("utf-8") if isinstance(t, bytes) else str(t) for t in language]
+        texts = [schema.as_text(t) for t in language]
         nonempty = [t for t in texts if t]
         self.language_frames += len(nonempty)
         self.language_episodes += bool(nonempty)
@@ -193,7 +193,7 @@ def accumulate_split(path: str, split: str) -> StatsAccumulator:
         )
         enc = meta.get("episode_metadata/action_encoding")
         if enc and not acc.action_encoding:
-            acc.action_encoding = enc.decode() if isinstance(enc, bytes) else enc
+            acc.action_encoding = schema.as_text(enc)
     bad = os.path.join(path, schema.BAD_EPISODES_FILE)
     if os.path.exists(bad):
         acc.num_skipped = sum(1 for e in rlds.read_json(bad)["episodes"] if e.get("split") == split)

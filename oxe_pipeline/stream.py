@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from oxe_pipeline import frames, rlds, tfrecord, trajectory
+from oxe_pipeline import frames, rlds, schema, tfrecord, trajectory
 from oxe_pipeline.errors import OxeError
 from oxe_pipeline.manifest import CAMERA_ROLES, StreamSettings, settings_of
 
@@ -161,7 +161,7 @@ class DatasetFrames:
             if s.goal_relabeling == "uniform"
             else np.full(length, length - 1)
         )
-        texts = [x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in language]
+        texts = [schema.as_text(x) for x in language]
         step_has_language = np.array([has_language and bool(x) for x in texts], bool)
         use_goal, use_lang = trajectory.task_choice(
             length, step_has_language, rng, s.keep_both_tasks

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from oxe_pipeline.errors import EpisodeError, SpecError
-from oxe_pipeline.schema import ACTION_ENCODINGS, CAMERA_ROLES
+from oxe_pipeline.schema import ACTION_ENCODINGS, CAMERA_ROLES, as_text
 from standardizers import expr as E
 from standardizers.gripper import get_rule
 
@@ -401,7 +401,7 @@ class Standardizer:
                     chars = [int(c) for c in np.asarray(value).reshape(-1)]
                     text = "".join(chr(c) for c in chars).split("\x00", 1)[0]
                 else:
-                    text = value.decode("utf-8") if isinstance(value, bytes) else str(value)
+                    text = as_text(value)
             except (UnicodeDecodeError, ValueError, OverflowError) as exc:
                 raise EpisodeError(
                     f"language at step {i} is not valid UTF-8 text: {exc}", field=key, **where
