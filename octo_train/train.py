@@ -34,6 +34,8 @@ from octo_train.metrics import (
 from octo_train.model import ModelSpec, Octo, count_params, model_inputs
 
 RUN_FILE = "run.json"
+# what every checkpoint carries of run.json, so a checkpoint alone rebuilds the policy
+CHECKPOINTED_RUN_INFO = ("model", "train", "spec", "statistics", "normalization", "manifest")
 
 
 def spec_from_manifest(manifest: dict[str, Any], text_dim: int) -> ModelSpec:
@@ -363,12 +365,7 @@ def train(
                 meta = {
                     "step": step + 1,
                     "stream": stream.state(),
-                    "model": dataclasses.asdict(cfg),
-                    "train": train_cfg.as_dict(),
-                    "spec": spec.as_dict(),
-                    "statistics": run_info["statistics"],
-                    "normalization": run_info["normalization"],
-                    "manifest": os.path.abspath(manifest_path),
+                    **{k: run_info[k] for k in CHECKPOINTED_RUN_INFO},
                 }
                 save_checkpoint(
                     mngr,
