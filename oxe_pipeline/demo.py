@@ -108,7 +108,7 @@ def run_demo(
         )
         convert.convert(
             std,
-            os.path.join(d["raw_eval"], name, _version(d["raw_eval"], name)),
+            _dataset(d["raw_eval"], name),
             d["std_eval"],
             convert.ConvertOptions(
                 image_size=size, wrist_size=wrist, overwrite=True, progress=False
@@ -133,7 +133,7 @@ def run_demo(
         f.write(MIXTURE)
     dataset_stats = {}
     for name in DEMO_DATASETS:
-        path = os.path.join(d["std"], name, _version(d["std"], name))
+        path = _dataset(d["std"], name)
         st, _ = stats.load_statistics(path)
         dataset_stats[name] = st
         click.echo(f"  {name}:{inspection.dataset_report(path, st, True).splitlines()[1]}")
@@ -148,7 +148,7 @@ def run_demo(
         {
             n: (
                 demo_report.raw_action_columns(raw[n], registry.get(n)),
-                demo_report.standardized_actions(os.path.join(d["std"], n, _version(d["std"], n))),
+                demo_report.standardized_actions(_dataset(d["std"], n)),
             )
             for n in DEMO_DATASETS
         },
@@ -265,10 +265,7 @@ def run_demo(
     spec: ModelSpec = first.spec
     from octo_train.evaluate import episodes_as_samples
 
-    eval_samples = {
-        n: episodes_as_samples(os.path.join(d["std_eval"], n, _version(d["std_eval"], n)), spec)
-        for n in DEMO_DATASETS
-    }
+    eval_samples = {n: episodes_as_samples(_dataset(d["std_eval"], n), spec) for n in DEMO_DATASETS}
     std = {n: np.asarray(dataset_stats[n]["action"]["std"]) for n in DEMO_DATASETS}
     mean = {n: np.asarray(dataset_stats[n]["action"]["mean"]) for n in DEMO_DATASETS}
     scores: dict[str, list] = {"curated": [], "unaligned": []}
@@ -295,13 +292,15 @@ def run_demo(
     return results
 
 
-def _version(data_dir: str, name: str) -> str:
-    base = os.path.join(data_dir, name)
-    return sorted(v for v in os.listdir(base) if not v.startswith("."))[-1]
-
-
 # Steps a model needs on this scene to read the images (measured here at batch 16 with 16 noise
 # draws per sample: octo-mini ~90% gripper accuracy after 1000 steps, octo-tiny ~97% after 1200).
+def _dataset(data_dir: str, name: str) -> str:
+    """DATA_DIR/NAME/VERSION of a dataset the demo wrote (its newest version)."""
+    from mixtures.resolve import find_in_data_dir
+
+    return find_in_data_dir(data_dir, name)
+
+
 STEPS_NEEDED = {"octo-tiny": 1200, "octo-mini": 1000, "dummy": 1000}
 DIFFUSION_SAMPLES = 16
 
