@@ -27,7 +27,7 @@ def _worker(manifest: str, *args: str) -> dict:
 
 
 def bridge_manifest() -> tuple[str, str]:
-    from oxe_pipeline import manifest
+    from oxe_pipeline.stream import manifest
 
     path, what = standardized_bridge()
     data_dir = os.path.dirname(os.path.dirname(path))

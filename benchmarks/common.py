@@ -6,7 +6,7 @@ import os
 import statistics
 import time
 
-from oxe_pipeline import paths
+from oxe_pipeline.core import paths
 
 BENCH_DIR = os.path.join(paths.REPO_ROOT, "bench_out")
 
@@ -24,7 +24,8 @@ def timed(fn, repeats: int = 3) -> tuple[float, object]:
 def standardized_bridge() -> tuple[str, str]:
     """(path, description) of a standardized Bridge dataset: the real sample when ../shared has
     it, else a generated one. Converted once into bench_out/ and reused."""
-    from oxe_pipeline import convert, samples
+    from oxe_pipeline import convert
+    from oxe_pipeline.synth import samples
     from standardizers import registry
 
     real = paths.real_bridge_sample()

@@ -20,13 +20,14 @@ def main() -> None:
         help="sample RSS every N batches (memory-bound benchmark)",
     )
     args = p.parse_args()
-    from oxe_pipeline import frames, manifest, stream
+    from oxe_pipeline.core import resources
+    from oxe_pipeline.stream import Stream, frames, interleave, manifest
 
     m = manifest.load_manifest(args.manifest)
     settings = manifest.settings_of(m, shuffle_buffer=args.buffer)
     if args.mode == "floor":
         # the same samples' images, decoded (and resized) once each in a plain loop
-        source = stream.SampleSource(m, settings, "train", seed=settings.seed)
+        source = interleave.SampleSource(m, settings, "train", seed=settings.seed)
         todo = []
         for _ in range(args.batches * settings.batch_size):
             f, _ = source.next()
@@ -51,7 +52,7 @@ def main() -> None:
         )
         return
     t_open = time.perf_counter()
-    s = stream.Stream(m, shuffle_buffer=args.buffer)
+    s = Stream(m, shuffle_buffer=args.buffer)
     next(s)
     first = time.perf_counter() - t_open
     rss = []
@@ -59,7 +60,7 @@ def main() -> None:
     for i in range(args.batches):
         next(s)
         if args.rss_every and (i + 1) % args.rss_every == 0:
-            rss.append([(i + 1) * settings.batch_size, stream.process_rss_mb()])
+            rss.append([(i + 1) * settings.batch_size, resources.process_rss_mb()])
     dt = time.perf_counter() - t0
     s.close()
     print(
@@ -67,7 +68,7 @@ def main() -> None:
             {
                 "samples_per_s": args.batches * settings.batch_size / dt,
                 "first_batch_s": first,
-                "peak_rss_mb": stream.peak_rss_mb(),
+                "peak_rss_mb": resources.peak_rss_mb(),
                 "rss_samples": rss,
             }
         )

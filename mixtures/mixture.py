@@ -32,8 +32,8 @@ import json
 import os
 from typing import Any
 
-from oxe_pipeline.errors import SpecError
-from oxe_pipeline.settings_files import check_keys, load_table
+from oxe_pipeline.core.errors import SpecError
+from oxe_pipeline.core.settings_files import check_keys, load_table
 
 NAMED_DIR = os.path.join(os.path.dirname(__file__), "named")
 

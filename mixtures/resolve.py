@@ -14,7 +14,8 @@ import os
 from typing import Any
 
 from mixtures.mixture import Mixture
-from oxe_pipeline import catalog, rlds, stats
+from oxe_pipeline import stats
+from oxe_pipeline.io import catalog, rlds
 from standardizers import registry
 from standardizers.spec import Rejection, Standardizer
 

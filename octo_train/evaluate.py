@@ -15,13 +15,14 @@ from typing import Any
 
 import numpy as np
 
-from oxe_pipeline import frames, schema, trajectory
+from oxe_pipeline.core import schema
+from oxe_pipeline.stream import frames, trajectory
 
 
 def episodes_as_samples(path: str, spec, *, max_steps: int | None = None) -> list[dict[str, Any]]:
     """Every step of every episode of a standardized dataset's train split -> model-ready
     samples (decoded, resized, no augmentation) with the recorded action."""
-    from oxe_pipeline import rlds
+    from oxe_pipeline.io import rlds
 
     sizes = dict(spec.cameras)
     out = []

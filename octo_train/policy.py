@@ -18,7 +18,7 @@ import numpy as np
 
 from octo_train.config import ModelConfig, TrainConfig
 from octo_train.model import ModelSpec
-from oxe_pipeline import trajectory
+from oxe_pipeline.stream import trajectory
 
 
 class OctoPolicy:

@@ -19,7 +19,7 @@ import threading
 
 import numpy as np
 
-from oxe_pipeline.schema import as_text
+from oxe_pipeline.core.schema import as_text
 
 
 class TextEncoder:

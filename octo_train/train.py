@@ -39,7 +39,7 @@ CHECKPOINTED_RUN_INFO = ("model", "train", "spec", "statistics", "normalization"
 
 
 def spec_from_manifest(manifest: dict[str, Any], text_dim: int) -> ModelSpec:
-    from oxe_pipeline.manifest import settings_of
+    from oxe_pipeline.stream.manifest import settings_of
 
     s = settings_of(manifest)  # cameras the stream delivers ("off" ones left out)
     cameras = tuple((role, tuple(size)) for role, size in s.image_sizes.items())
@@ -241,9 +241,9 @@ def train(
     from tqdm import tqdm
 
     from octo_train.text import text_encoder
-    from oxe_pipeline.errors import OxeError
-    from oxe_pipeline.manifest import load_manifest
+    from oxe_pipeline.core.errors import OxeError
     from oxe_pipeline.stream import Stream
+    from oxe_pipeline.stream.manifest import load_manifest
 
     train_cfg = train_cfg or TrainConfig()
     if train_cfg.text_encoder is None:  # (a resumed run takes its own from run.json below)
@@ -310,7 +310,7 @@ def train(
         "normalization": manifest["stream"]["normalization"],
     }
     if not (resume and os.path.exists(run_file)):
-        from oxe_pipeline.rlds import write_json_atomically
+        from oxe_pipeline.io.rlds import write_json_atomically
 
         write_json_atomically(run_file, run_info)
 
@@ -393,7 +393,7 @@ def train(
 
 def read_run(run_dir: str) -> dict[str, Any] | None:
     """A run's run.json (model and training configs, spec, statistics), None if it has none."""
-    from oxe_pipeline.rlds import read_json
+    from oxe_pipeline.io.rlds import read_json
 
     path = os.path.join(run_dir, RUN_FILE)
     return read_json(path) if os.path.exists(path) else None
@@ -418,7 +418,7 @@ def _pretrained_model(
 ) -> tuple[str, dict[str, Any] | None]:
     """The model size to finetune with: the pretrained run's own (its transformer is what is
     kept). A different ``model`` is refused; a different text encoder is allowed and said."""
-    from oxe_pipeline.errors import OxeError
+    from oxe_pipeline.core.errors import OxeError
 
     pre = read_run(init_from)
     if pre is None:

@@ -1,4 +1,4 @@
-"""Build oxe_pipeline/catalog/oxe_catalog.json from the public reference material in ../shared.
+"""Build oxe_pipeline/io/catalog/oxe_catalog.json from the public reference material in ../shared.
 
 The project's catalog is a compact restatement of facts (feature keys/shapes/dtypes, episode and
 transition counts, sizes), each with the source it came from, so a fresh clone can generate
@@ -18,7 +18,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from oxe_pipeline.catalog import build_catalog  # noqa: E402
+from oxe_pipeline.io.catalog import build_catalog
 
 
 def main() -> None:
@@ -29,7 +29,7 @@ def main() -> None:
     parser.add_argument(
         "--out",
         default=os.path.join(
-            os.path.dirname(__file__), "..", "oxe_pipeline", "catalog", "oxe_catalog.json"
+            os.path.dirname(__file__), "..", "oxe_pipeline", "io", "catalog", "oxe_catalog.json"
         ),
     )
     args = parser.parse_args()

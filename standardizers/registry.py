@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from oxe_pipeline.errors import RejectedDatasetError, UnknownDatasetError
+from oxe_pipeline.core.errors import RejectedDatasetError, UnknownDatasetError
 from standardizers.datasets import community, octo_magic_soup, octo_other, rejected
 from standardizers.spec import Rejection, Standardizer
 

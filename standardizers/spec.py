@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from oxe_pipeline.errors import EpisodeError, SpecError
-from oxe_pipeline.schema import ACTION_ENCODINGS, CAMERA_ROLES, as_text
+from oxe_pipeline.core.errors import EpisodeError, SpecError
+from oxe_pipeline.core.schema import ACTION_ENCODINGS, CAMERA_ROLES, as_text
 from standardizers import expr as E
 from standardizers.gripper import get_rule
 

@@ -28,8 +28,8 @@ from __future__ import annotations
 import os
 from typing import Any
 
-from oxe_pipeline.errors import SpecError
-from oxe_pipeline.settings_files import check_keys, load_table
+from oxe_pipeline.core.errors import SpecError
+from oxe_pipeline.core.settings_files import check_keys, load_table
 from standardizers.spec import (
     ActionLayout,
     Cameras,

@@ -12,7 +12,7 @@ os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 # XLA's CPU backend at optimization level 0 compiles 3x faster; tests run tiny models
 os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 
-from oxe_pipeline import paths  # noqa: E402
+from oxe_pipeline.core import paths
 
 
 @pytest.fixture(scope="session")
@@ -47,7 +47,7 @@ def converted_real_bridge(real_bridge, session_dir) -> str:
 @pytest.fixture(scope="session")
 def generated_bridge(session_dir) -> str:
     """A generated raw bridge_dataset sample (4 train, 2 val episodes)."""
-    from oxe_pipeline import samples
+    from oxe_pipeline.synth import samples
 
     return samples.generate_dataset(
         "bridge_dataset", os.path.join(session_dir, "raw"), episodes={"train": 4, "val": 2}
@@ -72,7 +72,8 @@ def copy_of(tmp_path):
 def mixed_data_dir(session_dir) -> str:
     """A data dir of three converted generated datasets of very different sizes and
     conventions (small 64x64 / 32x32 images to keep the tests fast)."""
-    from oxe_pipeline import convert, samples
+    from oxe_pipeline import convert
+    from oxe_pipeline.synth import samples
     from standardizers import registry
 
     data_dir = os.path.join(session_dir, "mixed_std")
@@ -88,7 +89,7 @@ def mixed_data_dir(session_dir) -> str:
 @pytest.fixture(scope="session")
 def mixed_manifest(mixed_data_dir, session_dir) -> str:
     """A manifest over ``mixed_data_dir`` with size balancing (taco doubled as 'diverse')."""
-    from oxe_pipeline import manifest
+    from oxe_pipeline.stream import manifest
 
     mix = os.path.join(session_dir, "mix.toml")
     with open(mix, "w") as f:

@@ -3,7 +3,7 @@
 import subprocess
 import sys
 
-OXE = [sys.executable, "-m", "oxe_pipeline.cli"]
+OXE = [sys.executable, "-m", "oxe_pipeline.app.cli"]
 
 
 def oxe(*args: str, **kwargs) -> subprocess.CompletedProcess:

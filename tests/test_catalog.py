@@ -5,7 +5,8 @@ import os
 
 import pytest
 
-from oxe_pipeline import catalog, paths
+from oxe_pipeline.core import paths
+from oxe_pipeline.io import catalog
 
 
 def test_every_number_has_a_source():
@@ -29,7 +30,7 @@ def test_catalog_matches_shared():
         pytest.skip("shared/data/oxe_catalog is not on this machine")
     built = json.loads(json.dumps(catalog.build_catalog(ref), sort_keys=True))
     assert built == catalog.load(), (
-        "oxe_pipeline/catalog/oxe_catalog.json is stale: run scripts/build_catalog.py"
+        "oxe_pipeline/io/catalog/oxe_catalog.json is stale: run scripts/build_catalog.py"
     )
 
 

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 from oxe_cli import OXE, oxe
 
-from oxe_pipeline import convert, rlds, staging
-from oxe_pipeline.errors import OutputError, SpecError
+from oxe_pipeline import convert
+from oxe_pipeline.convert import staging
+from oxe_pipeline.core.errors import OutputError, SpecError
+from oxe_pipeline.io import rlds
 from standardizers import registry
 
 READER = textwrap.dedent(
@@ -181,7 +183,7 @@ BRIDGE = "bridge_dataset"
 def test_beam_options_pass_through_to_the_runner(tmp_path):
     """--direct_running_mode / --direct_num_workers reach Beam: two worker processes write the
     same shards, byte for byte, as the default in-process runner."""
-    from oxe_pipeline import samples
+    from oxe_pipeline.synth import samples
 
     src = samples.generate_dataset(BRIDGE, str(tmp_path / "raw"), episodes={"train": 4})
     outs = {}
@@ -216,7 +218,8 @@ def test_beam_options_pass_through_to_the_runner(tmp_path):
 def test_kuka_keeps_successful_grasps_and_counts_the_others(tmp_path):
     """kuka's standardizer keeps episode_metadata/success episodes (Octo's subset); the others
     are left out, listed and counted, never dropped in silence; --no-episode-filter keeps all."""
-    from oxe_pipeline import samples, stats
+    from oxe_pipeline import stats
+    from oxe_pipeline.synth import samples
 
     def failed_grasps(raw, split, index):
         raw["episode_metadata"]["success"] = index not in (1, 3)

@@ -3,13 +3,14 @@
 import numpy as np
 import pytest
 
-from oxe_pipeline import frames, images
+from oxe_pipeline.io import image_codec
+from oxe_pipeline.stream import frames
 
 
 def test_decode_roundtrip_and_error():
     img = np.zeros((40, 60, 3), np.uint8)
     img[:, :30] = (200, 10, 10)
-    out = frames.decode(images.encode_jpeg(img))
+    out = frames.decode(image_codec.encode_jpeg(img))
     assert out.shape == (40, 60, 3) and abs(int(out[5, 5, 0]) - 200) < 8  # RGB, not BGR
     with pytest.raises(frames.FrameDecodeError):
         frames.decode(b"not an image")

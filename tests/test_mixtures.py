@@ -9,8 +9,8 @@ from oxe_cli import oxe
 from mixtures import load_mixture, named_mixtures
 from mixtures.mixture import named_mixture_texts
 from mixtures.resolve import resolve
-from oxe_pipeline import paths
-from oxe_pipeline.errors import SpecError
+from oxe_pipeline.core import paths
+from oxe_pipeline.core.errors import SpecError
 
 # The Octo report's Table "Octo Pretraining Dataset Mixture" (octo-paper.tex), in percent.
 OCTO_TABLE = {

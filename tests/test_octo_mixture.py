@@ -4,7 +4,9 @@ and plain `tfds.builder_from_directory` reads it."""
 import numpy as np
 import pytest
 
-from oxe_pipeline import catalog, convert, samples
+from oxe_pipeline import convert
+from oxe_pipeline.io import catalog
+from oxe_pipeline.synth import samples
 from standardizers import registry
 
 OCTO_25 = sorted(n for n in catalog.names() if catalog.get(n)["in_octo_mix"])
@@ -69,7 +71,7 @@ def _facts_table() -> dict[str, dict[str, str]]:
     language}."""
     import os
 
-    from oxe_pipeline import paths
+    from oxe_pipeline.core import paths
 
     base = paths.shared_dir()
     path = os.path.join(base or "", "reference", "oxe_standardization_facts.md")

@@ -6,8 +6,11 @@ import os
 import pytest
 from oxe_cli import oxe
 
-from oxe_pipeline import catalog, convert, datasets_doc, paths
-from oxe_pipeline.errors import RejectedDatasetError, UnknownDatasetError
+from oxe_pipeline import convert
+from oxe_pipeline.app import datasets_doc
+from oxe_pipeline.core import paths
+from oxe_pipeline.core.errors import RejectedDatasetError, UnknownDatasetError
+from oxe_pipeline.io import catalog
 from standardizers import registry
 from standardizers.spec import Rejection, Standardizer
 

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from oxe_cli import OXE, oxe
 
-from oxe_pipeline import convert, samples, stats
+from oxe_pipeline import convert, stats
+from oxe_pipeline.synth import samples
 from standardizers import registry
 
 BRIDGE = "bridge_dataset"
@@ -86,7 +87,7 @@ def test_truncated_shard(tmp_path):
 
 def _corrupt_record(src: str, index: int) -> None:
     shard = shard_of(src)
-    offsets = __import__("oxe_pipeline.tfrecord", fromlist=["x"]).record_offsets(shard)
+    offsets = __import__("oxe_pipeline.io.tfrecord", fromlist=["x"]).record_offsets(shard)
     off, length = offsets[index]
     with open(shard, "r+b") as f:
         f.seek(off + length // 2)
@@ -124,7 +125,7 @@ def test_corrupt_record_skipped_is_reported_and_counted(tmp_path):
 def test_truncation_skipped_reports_every_lost_episode(tmp_path):
     src = make_source(tmp_path)
     shard = shard_of(src)
-    offsets = __import__("oxe_pipeline.tfrecord", fromlist=["x"]).record_offsets(shard)
+    offsets = __import__("oxe_pipeline.io.tfrecord", fromlist=["x"]).record_offsets(shard)
     with open(shard, "r+b") as f:
         f.truncate(offsets[2][0] + 10)  # record 2 cut short: 2 and 3 are lost
     out = convert_cli(src, str(tmp_path / "out"), "--on-bad-episode", "skip")

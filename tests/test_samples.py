@@ -6,7 +6,8 @@ import os
 import numpy as np
 import pytest
 
-from oxe_pipeline import catalog, rlds, samples
+from oxe_pipeline.io import catalog, rlds
+from oxe_pipeline.synth import samples
 from standardizers import registry
 
 
@@ -59,7 +60,7 @@ def test_standardizing_a_sample_returns_the_canonical_scene(generated_bridge):
 
 
 def test_scene_is_learnable_gripper_closes_at_the_target():
-    from oxe_pipeline import scene
+    from oxe_pipeline.synth import scene
 
     ep = scene.make_episode(np.random.default_rng(1), 30)
     closed = np.nonzero(ep.action[:, 6] == 0)[0]

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from oxe_pipeline.errors import EpisodeError, SpecError
-from oxe_pipeline.rlds import FeatureSpec
+from oxe_pipeline.core.errors import EpisodeError, SpecError
+from oxe_pipeline.io.rlds import FeatureSpec
 from standardizers.spec import Cameras, Gripper, Standardizer, eef_delta
 
 STD = Standardizer(

@@ -8,7 +8,8 @@ standardizer used the wrong field, column or gripper rule, its row here would fa
 import numpy as np
 import pytest
 
-from oxe_pipeline import catalog, samples
+from oxe_pipeline.io import catalog
+from oxe_pipeline.synth import samples
 from standardizers import registry
 from standardizers.spec import Standardizer
 

@@ -7,7 +7,9 @@ import shutil
 import numpy as np
 import pytest
 
-from oxe_pipeline import convert, rlds, samples, stats
+from oxe_pipeline import convert, stats
+from oxe_pipeline.io import rlds
+from oxe_pipeline.synth import samples
 from standardizers import registry
 
 

@@ -5,7 +5,8 @@ import collections
 import numpy as np
 import pytest
 
-from oxe_pipeline import frames, manifest, rlds, stream, trajectory
+from oxe_pipeline.io import rlds
+from oxe_pipeline.stream import Stream, batches, episodes, frames, interleave, manifest, trajectory
 
 
 @pytest.fixture()
@@ -28,7 +29,7 @@ def test_manifest_lists_weights_and_exclusions(m):
 
 
 def test_realized_shares_within_one_point_over_20k_frames(m):
-    source = stream.SampleSource(m, manifest.settings_of(m), "train", seed=0)
+    source = interleave.SampleSource(m, manifest.settings_of(m), "train", seed=0)
     counts = collections.Counter(source.next()[0]["dataset"] for _ in range(20_000))
     for i, d in enumerate(m["datasets"]):
         assert abs(counts[i] / 20_000 - d["weight"]) < 0.01, d["name"]
@@ -36,7 +37,7 @@ def test_realized_shares_within_one_point_over_20k_frames(m):
 
 
 def test_shuffle_buffer_holds_only_encoded_frames(m):
-    source = stream.SampleSource(m, manifest.settings_of(m), "train", seed=0)
+    source = interleave.SampleSource(m, manifest.settings_of(m), "train", seed=0)
     for _ in range(50):
         source.next()
     assert len(source.buffer.items) == 300
@@ -53,11 +54,13 @@ def test_each_distinct_image_is_decoded_once_and_only_after_the_shuffle(m, monke
     real = frames.decode
     monkeypatch.setattr(frames, "decode", lambda data: calls.append(id(data)) or real(data))
     settings = manifest.settings_of(m)
-    source = stream.SampleSource(m, settings, "train", seed=0)
+    source = interleave.SampleSource(m, settings, "train", seed=0)
     frame, seed = source.next()
     assert calls == []  # filling the buffer decoded nothing
-    out = stream._allocate(settings, 1, m["action_dim"], m["proprio_dim"], settings.action_horizon)
-    stream.materialize(frame, seed, 0, out, settings, [d["name"] for d in m["datasets"]])
+    out = batches.allocate_batch(
+        settings, 1, m["action_dim"], m["proprio_dim"], settings.action_horizon
+    )
+    batches.materialize(frame, seed, 0, out, settings, [d["name"] for d in m["datasets"]])
     needed = {
         id(x)
         for r in ("primary", "wrist")
@@ -69,7 +72,7 @@ def test_each_distinct_image_is_decoded_once_and_only_after_the_shuffle(m, monke
 
 
 def test_batch_layout(m):
-    with stream.Stream(m) as s:
+    with Stream(m) as s:
         b = next(s)
     assert b["observation/image_primary"].shape == (4, 2, 64, 64, 3)
     assert b["observation/image_wrist"].shape == (4, 2, 32, 32, 3)
@@ -86,7 +89,7 @@ def test_batch_layout(m):
 
 def test_same_seed_same_batches_other_seed_other_batches(m):
     def first(n, **kw):
-        with stream.Stream(m, **kw) as s:
+        with Stream(m, **kw) as s:
             return [next(s) for _ in range(n)]
 
     a, b, c = first(3), first(3), first(3, seed=1)
@@ -97,11 +100,11 @@ def test_same_seed_same_batches_other_seed_other_batches(m):
 
 
 def test_resume_continues_exactly(m):
-    with stream.Stream(m) as s:
+    with Stream(m) as s:
         run = [next(s) for _ in range(5)]
         state = s.state()
     assert state["samples"] == 20
-    with stream.Stream(m, start_sample=12) as s:
+    with Stream(m, start_sample=12) as s:
         resumed = [next(s) for _ in range(2)]
     for x, y in zip(run[3:5], resumed, strict=True):
         for k in x:
@@ -111,8 +114,8 @@ def test_resume_continues_exactly(m):
 def test_frames_match_the_episode_and_invert_with_manifest_statistics(m):
     d = m["datasets"][0]
     settings = manifest.settings_of(m)
-    index = stream.EpisodeIndex(d["path"], "train", settings)
-    src = stream.DatasetFrames(index, d, 0, settings, m["action_dim"], m["proprio_dim"], seed=0)
+    index = episodes.EpisodeIndex(d["path"], "train", settings)
+    src = episodes.DatasetFrames(index, d, 0, settings, m["action_dim"], m["proprio_dim"], seed=0)
     episode = index.read(0)
     raw = episode["steps"]["action"]
     for f in src.frames_of(episode):
@@ -132,14 +135,14 @@ def test_frames_match_the_episode_and_invert_with_manifest_statistics(m):
 def test_validation_part_is_held_out(m, mixed_data_dir):
     settings = manifest.settings_of(m)
     fractal = next(d for d in m["datasets"] if d["name"] == "fractal20220817_data")
-    train = stream.EpisodeIndex(fractal["path"], "train", settings)
-    val = stream.EpisodeIndex(fractal["path"], "val", settings)
+    train = episodes.EpisodeIndex(fractal["path"], "train", settings)
+    val = episodes.EpisodeIndex(fractal["path"], "val", settings)
     assert (
         len(train) + len(val) == 30 and len(val) >= 1 and not set(train.entries) & set(val.entries)
     )
     bridge = next(d for d in m["datasets"] if d["name"] == "bridge_dataset")
     assert (
-        stream.EpisodeIndex(bridge["path"], "val", settings).split == "val"
+        episodes.EpisodeIndex(bridge["path"], "val", settings).split == "val"
     )  # a real val split wins
 
 
@@ -177,8 +180,8 @@ def _long_episode(index, length):
 def _frames_source(m, **overrides):
     d = m["datasets"][0]
     settings = manifest.settings_of(m, **overrides)
-    index = stream.EpisodeIndex(d["path"], "train", settings)
-    src = stream.DatasetFrames(index, d, 0, settings, m["action_dim"], m["proprio_dim"], seed=0)
+    index = episodes.EpisodeIndex(d["path"], "train", settings)
+    src = episodes.DatasetFrames(index, d, 0, settings, m["action_dim"], m["proprio_dim"], seed=0)
     return d, index, src
 
 
@@ -243,7 +246,7 @@ def test_bounds_normalization_inverts_with_q01_q99(m):
 
 
 def test_shuffle_buffer_mixes_the_order():
-    buf = stream.ShuffleBuffer(100, np.random.default_rng(0))
+    buf = interleave.ShuffleBuffer(100, np.random.default_rng(0))
     out = [x for i in range(5000) if (x := buf.push_pop(i)) is not None]
     assert len(out) == 4900 and len(set(out)) == 4900  # nothing duplicated or lost
     assert out != sorted(out)
@@ -258,20 +261,22 @@ def test_only_the_primary_camera_is_cropped(m, monkeypatch):
         frames, "augment_params", lambda u, crop=True: seen.append(crop) or real(u, crop=crop)
     )
     settings = manifest.settings_of(m)
-    source = stream.SampleSource(m, settings, "train", seed=0)
+    source = interleave.SampleSource(m, settings, "train", seed=0)
     frame, seed = source.next()
     while frame["obs"]["wrist"] is None or frame["goal"]["wrist"] is None:  # taco has a wrist
         frame, seed = source.next()
-    out = stream._allocate(settings, 1, m["action_dim"], m["proprio_dim"], settings.action_horizon)
-    stream.materialize(frame, seed, 0, out, settings, [d["name"] for d in m["datasets"]])
+    out = batches.allocate_batch(
+        settings, 1, m["action_dim"], m["proprio_dim"], settings.action_horizon
+    )
+    batches.materialize(frame, seed, 0, out, settings, [d["name"] for d in m["datasets"]])
     assert seen == [True, True, False, False]  # primary obs + goal crop; wrist obs + goal do not
     source.close()
 
 
 def test_float_images_are_scaled_to_minus_one_one(m):
-    with stream.Stream(m, image_format="float", augment=False) as s:
+    with Stream(m, image_format="float", augment=False) as s:
         b = next(s)
-    with stream.Stream(m, augment=False) as s:
+    with Stream(m, augment=False) as s:
         u = next(s)
     img = b["observation/image_primary"]
     assert img.dtype == np.float32 and img.min() >= -1.0 and img.max() <= 1.0

@@ -2,7 +2,7 @@ import os
 
 import pytest
 
-from oxe_pipeline import tfrecord
+from oxe_pipeline.io import tfrecord
 
 
 def test_roundtrip_and_ranges(tmp_path):

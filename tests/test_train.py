@@ -15,8 +15,8 @@ from octo_train.config import TrainConfig, model_config
 from octo_train.metrics import read_metrics
 from octo_train.policy import OctoPolicy
 from octo_train.text import text_encoder
-from oxe_pipeline import manifest as M
 from oxe_pipeline.stream import Stream
+from oxe_pipeline.stream import manifest as M
 
 FAST = dict(text_encoder="hash", warmup_steps=5, log_every=1, eval_batches=1)
 
@@ -172,7 +172,8 @@ def test_finetune_to_a_new_action_space_keeps_the_transformer(
         progress=False,
     )
     # a manifest whose data has a 14-D bimanual action space
-    from oxe_pipeline import convert, samples
+    from oxe_pipeline import convert
+    from oxe_pipeline.synth import samples
     from standardizers import registry
 
     data = tmp_path / "aloha_std"
@@ -273,7 +274,9 @@ def test_sample_actions_after_overfitting_returns_the_recorded_actions_in_robot_
     """Train a dummy policy on one short episode until it memorizes it, then ask the inference
     API for actions on that episode's observations: they come back in taco_play's own units,
     close to what was recorded."""
-    from oxe_pipeline import convert, samples, trajectory
+    from oxe_pipeline import convert
+    from oxe_pipeline.stream import trajectory
+    from oxe_pipeline.synth import samples
     from standardizers import registry
 
     src = samples.generate_dataset(

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from oxe_pipeline import trajectory as tr
+from oxe_pipeline.stream import trajectory as tr
 
 STATS = {
     "mean": [0.1, -0.2, 0.5],

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from oxe_cli import oxe
 
-from oxe_pipeline import rlds, samples
-from oxe_pipeline.errors import SpecError
+from oxe_pipeline.core.errors import SpecError
+from oxe_pipeline.io import rlds
+from oxe_pipeline.synth import samples
 from standardizers.user_spec import load_spec_file
 
 # A robot no built-in standardizer knows: quaternion rotation, +1 = closed gripper.

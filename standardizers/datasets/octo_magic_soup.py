@@ -4,7 +4,7 @@ Conventions (camera keys, action layout, gripper rule, proprio, language source)
 ``octo/data/oxe/oxe_dataset_configs.py`` and ``oxe_standardization_transforms.py`` at
 octo-models/octo@241fb35 (summarised row by row in shared/reference/oxe_standardization_facts.md,
 "The 25 datasets of oxe_magic_soup"); raw keys and shapes come from the feature specs in the
-project catalog (oxe_pipeline/catalog, built from shared/data/oxe_catalog/oxe_feature_specs.json).
+project catalog (oxe_pipeline/io/catalog, built from shared/data/oxe_catalog/oxe_feature_specs.json).
 Where we differ from Octo, the entry's ``notes`` say so.
 """
 

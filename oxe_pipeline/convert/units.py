@@ -15,9 +15,10 @@ import os
 import pickle
 from typing import Any
 
-from oxe_pipeline import rlds, stats, tfrecord
-from oxe_pipeline.episode_converter import EpisodeConverter, EpisodeFiltered
-from oxe_pipeline.errors import EpisodeError, OutputError
+from oxe_pipeline import stats
+from oxe_pipeline.convert.episode import EpisodeConverter, EpisodeFiltered
+from oxe_pipeline.core.errors import EpisodeError, OutputError
+from oxe_pipeline.io import rlds, tfrecord
 
 FAILURE_FILE = "failure.json"
 

@@ -8,7 +8,7 @@ import os
 import tomllib
 from typing import Any
 
-from oxe_pipeline.errors import SpecError
+from oxe_pipeline.core.errors import SpecError
 
 YAML_EXTENSIONS = (".yaml", ".yml")
 

@@ -21,8 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from oxe_pipeline import schema, tfrecord
-from oxe_pipeline.errors import SourceError
+from oxe_pipeline.core import schema
+from oxe_pipeline.core.errors import SourceError
+from oxe_pipeline.io import tfrecord
 
 TFRECORD = "tfrecord"
 

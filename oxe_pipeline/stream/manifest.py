@@ -12,9 +12,10 @@ import os
 import time
 from typing import Any
 
-from oxe_pipeline import rlds, schema
-from oxe_pipeline.errors import OxeError
-from oxe_pipeline.settings_files import check_keys
+from oxe_pipeline.core import schema
+from oxe_pipeline.core.errors import OxeError
+from oxe_pipeline.core.settings_files import check_keys
+from oxe_pipeline.io import rlds
 
 MANIFEST_VERSION = 1
 

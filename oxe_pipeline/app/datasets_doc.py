@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from oxe_pipeline import catalog
+from oxe_pipeline.io import catalog
 from standardizers import registry
 from standardizers.spec import Gripper, Rejection, Standardizer
 

@@ -24,7 +24,8 @@ from typing import Any
 import click
 import numpy as np
 
-from oxe_pipeline import demo_report, paths
+from oxe_pipeline.app import demo_report
+from oxe_pipeline.core import paths
 
 DEMO_DATASETS = ("bridge_dataset", "fractal20220817_data", "taco_play")
 MIXTURE = """name = "demo"
@@ -61,7 +62,9 @@ def run_demo(
     batch_size: int = 16,
 ) -> dict[str, Any]:
     """Run the demo into ``out_dir`` within about ``minutes``; returns the report's numbers."""
-    from oxe_pipeline import convert, manifest, samples, stats
+    from oxe_pipeline import convert, stats
+    from oxe_pipeline.stream import manifest
+    from oxe_pipeline.synth import samples
     from standardizers import registry
 
     t_start = time.time()
@@ -126,7 +129,7 @@ def run_demo(
     _say("3/6 inspect: statistics and the mixture's sampling shares")
     from mixtures import load_mixture
     from mixtures.resolve import resolve
-    from oxe_pipeline import inspection, plots
+    from oxe_pipeline.app import inspection, plots
 
     mix_file = os.path.join(out_dir, "demo_mixture.toml")
     with open(mix_file, "w") as f:
@@ -178,7 +181,7 @@ def run_demo(
             f"  {manifests[kind]}: "
             + ", ".join(f"{x['name']} {x['weight']:.0%}" for x in m["datasets"])
         )
-    from oxe_pipeline.sampling import sample_stream
+    from oxe_pipeline.stream.report import sample_stream
 
     report = sample_stream(
         manifests["curated"], batches=30, grid=os.path.join(d["plots"], "samples.png")
@@ -337,8 +340,8 @@ def _time_a_step(
     from octo_train import train as T
     from octo_train.config import TrainConfig, model_config
     from octo_train.text import text_encoder
-    from oxe_pipeline.manifest import load_manifest
     from oxe_pipeline.stream import Stream
+    from oxe_pipeline.stream.manifest import load_manifest
 
     m = load_manifest(manifest_path)
     enc = text_encoder("use")

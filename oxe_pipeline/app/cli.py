@@ -30,7 +30,7 @@ class _OxeGroup(click.Group):
     """Turns the project's errors into one clear line on stderr and exit code 2."""
 
     def invoke(self, ctx):
-        from oxe_pipeline.errors import OxeError
+        from oxe_pipeline.core.errors import OxeError
 
         try:
             return super().invoke(ctx)
@@ -175,7 +175,7 @@ def _load_standardizer(name: str, spec_file: str | None):
 
         std = load_spec_file(spec_file)
         if std.name != name:
-            from oxe_pipeline.errors import SpecError
+            from oxe_pipeline.core.errors import SpecError
 
             raise SpecError(f"spec file {spec_file} describes {std.name!r}, not {name!r}")
         return std
@@ -185,7 +185,7 @@ def _load_standardizer(name: str, spec_file: str | None):
 
 
 def _print_conversion(result) -> None:
-    from oxe_pipeline import schema
+    from oxe_pipeline.core import schema
 
     click.echo(f"wrote {result.path}")
     for split in result.episodes:
@@ -237,8 +237,9 @@ def inspect(path, mixture, data_dir, as_json, plot, recompute):
     """Statistics of a standardized dataset (or a data dir of them), or of a mixture."""
     import json
 
-    from oxe_pipeline import inspection, plots, stats
-    from oxe_pipeline.errors import OxeError
+    from oxe_pipeline import stats
+    from oxe_pipeline.app import inspection, plots
+    from oxe_pipeline.core.errors import OxeError
 
     if mixture:
         from mixtures import load_mixture
@@ -279,7 +280,7 @@ def datasets(as_json, markdown):
     """Every known dataset: standardized or rejected (why), encoding, cameras, gripper, language."""
     import json
 
-    from oxe_pipeline import datasets_doc
+    from oxe_pipeline.app import datasets_doc
 
     rows = datasets_doc.dataset_rows()
     if as_json:
@@ -319,7 +320,7 @@ def mix():
 )
 def mix_build(mixture, data_dir, out_path, overrides):
     """Resolve MIXTURE (a name or a file) against DATA_DIR and write the training manifest."""
-    from oxe_pipeline import manifest as M
+    from oxe_pipeline.stream import manifest as M
 
     m = M.build_manifest(mixture, data_dir, _parse_overrides(overrides))
     M.write_manifest(m, out_path)
@@ -365,7 +366,7 @@ def _parse_overrides(items) -> dict:
 )
 def mix_sample(manifest_path, batches, role, save_grid, overrides):
     """Stream BATCHES batches: realized shares against the targets, samples/s, peak RSS."""
-    from oxe_pipeline import sampling
+    from oxe_pipeline.stream import report as sampling
 
     report = sampling.sample_stream(
         manifest_path,
@@ -486,7 +487,7 @@ def generate(name, out_dir, n_train, n_val, seed, spec_json):
     """Write a small sample of dataset NAME in its exact raw RLDS schema (no download)."""
     import json
 
-    from oxe_pipeline import samples
+    from oxe_pipeline.synth import samples
 
     spec = None
     if spec_json:
@@ -534,7 +535,7 @@ def generate(name, out_dir, n_train, n_val, seed, spec_json):
 @click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
 def demo(out_dir, minutes, model, steps, episodes, eval_episodes, image_size, batch_size):
     """The main job end to end on a built-in default: generate, convert, inspect, mix, train, evaluate, report."""
-    from oxe_pipeline.demo import run_demo
+    from oxe_pipeline.app.demo import run_demo
 
     run_demo(
         out_dir,

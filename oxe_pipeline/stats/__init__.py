@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from oxe_pipeline import rlds, schema
+from oxe_pipeline.core import schema
+from oxe_pipeline.io import rlds
 
 STATS_FILE = "dataset_statistics.json"
 STATS_TABLE = "dataset_statistics.parquet"

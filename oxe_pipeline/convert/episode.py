@@ -8,8 +8,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from oxe_pipeline import images, rlds, schema
-from oxe_pipeline.errors import EpisodeError
+from oxe_pipeline.core import schema
+from oxe_pipeline.core.errors import EpisodeError
+from oxe_pipeline.io import image_codec
+from oxe_pipeline.io import rlds
 from standardizers.spec import Standardizer
 
 if TYPE_CHECKING:
@@ -112,13 +114,13 @@ class EpisodeConverter:
             key = schema.image_key(role)
             metadata[f"has_image_{role}"] = frames is not None
             if frames is None:
-                observation[key] = [images.blank_jpeg(size)] * n
+                observation[key] = [image_codec.blank_jpeg(size)] * n
                 continue
             out = []
             for t, frame in enumerate(frames):
                 try:
-                    out.append(images.standardize_frame(frame, size))
-                except images.ImageDecodeError as exc:
+                    out.append(image_codec.standardize_frame(frame, size))
+                except image_codec.ImageDecodeError as exc:
                     raise EpisodeError(
                         f"image at step {t} does not decode: {exc}",
                         dataset=self.std.name,

@@ -13,7 +13,7 @@ import io
 import numpy as np
 from PIL import Image
 
-from oxe_pipeline.schema import JPEG_QUALITY
+from oxe_pipeline.core.schema import JPEG_QUALITY
 
 
 class ImageDecodeError(ValueError):

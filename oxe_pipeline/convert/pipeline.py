@@ -26,8 +26,10 @@ import threading
 import time
 from typing import Any
 
-from oxe_pipeline import rlds, schema, staging, stats
-from oxe_pipeline.convert_units import (
+from oxe_pipeline import stats
+from oxe_pipeline.convert import staging
+from oxe_pipeline.convert.episode import EpisodeConverter
+from oxe_pipeline.convert.units import (
     FAILURE_FILE,
     convert_unit,
     load_accumulator,
@@ -36,8 +38,9 @@ from oxe_pipeline.convert_units import (
     save_accumulator,
     unit_statistics,
 )
-from oxe_pipeline.episode_converter import EpisodeConverter
-from oxe_pipeline.errors import EpisodeError, OutputError, SourceError, SpecError
+from oxe_pipeline.core import schema
+from oxe_pipeline.core.errors import EpisodeError, OutputError, SourceError, SpecError
+from oxe_pipeline.io import rlds
 from standardizers.spec import Standardizer
 
 PLAN_FILE = "plan.json"

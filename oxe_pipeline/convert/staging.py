@@ -22,7 +22,7 @@ import sys
 import time
 import uuid
 
-from oxe_pipeline.errors import OutputError
+from oxe_pipeline.core.errors import OutputError
 
 
 class OutputLock:
@@ -128,7 +128,7 @@ def describe_existing(final: str) -> str:
             info = json.load(f)
     except ValueError:
         return "a folder with an unreadable dataset_info.json"
-    from oxe_pipeline.rlds import read_conversion
+    from oxe_pipeline.io.rlds import read_conversion
 
     try:
         conv = read_conversion(final)
@@ -142,7 +142,7 @@ def describe_existing(final: str) -> str:
 
 def holds_conversion_of(final: str, name: str) -> bool:
     """True when ``final`` is an oxe-pipeline conversion of dataset ``name`` (safe to replace)."""
-    from oxe_pipeline.rlds import read_conversion
+    from oxe_pipeline.io.rlds import read_conversion
 
     info = os.path.join(final, "dataset_info.json")
     try:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from oxe_pipeline import rlds
+from oxe_pipeline.io import rlds
 
 
 def raw_action_columns(source_path: str, std, limit: int = 40) -> dict[str, np.ndarray]:
@@ -46,7 +46,7 @@ def standardized_actions(path: str, limit: int = 40) -> np.ndarray:
 def plot_before_after(data: dict[str, tuple[dict, np.ndarray]], path: str) -> None:
     """Per dataset (rows): raw action components as stored, the standardized 7-D action, and
     the gripper before and after its rule."""
-    from oxe_pipeline.plots import ACTION_LABELS, _plt, _save
+    from oxe_pipeline.app.plots import ACTION_LABELS, _plt, _save
 
     plt = _plt()
     fig, axes = plt.subplots(len(data), 3, figsize=(15, 3.2 * len(data)), squeeze=False)
@@ -73,7 +73,7 @@ def plot_before_after(data: dict[str, tuple[dict, np.ndarray]], path: str) -> No
 
 
 def plot_losses(metrics: dict[str, list], path: str) -> None:
-    from oxe_pipeline.plots import _plt, _save
+    from oxe_pipeline.app.plots import _plt, _save
 
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
@@ -95,7 +95,7 @@ def plot_losses(metrics: dict[str, list], path: str) -> None:
 
 
 def plot_eval(s: dict, path: str) -> None:
-    from oxe_pipeline.plots import _plt, _save
+    from oxe_pipeline.app.plots import _plt, _save
 
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))

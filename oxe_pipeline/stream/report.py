@@ -20,8 +20,9 @@ def sample_stream(
     """Stream ``batches`` batches and measure them. Returns a report dict."""
     from tqdm import tqdm
 
-    from oxe_pipeline.manifest import load_manifest
-    from oxe_pipeline.stream import Stream, peak_rss_mb
+    from oxe_pipeline.core.resources import peak_rss_mb
+    from oxe_pipeline.stream import Stream
+    from oxe_pipeline.stream.manifest import load_manifest
 
     manifest = load_manifest(manifest_path)
     counts: collections.Counter = collections.Counter()
@@ -78,8 +79,8 @@ def _to_uint8(img: np.ndarray) -> np.ndarray:
 
 def save_grid(batch: dict[str, np.ndarray], path: str, rows: int = 6) -> str:
     """One row per sample: history frames, the goal image, the instruction and dataset."""
-    from oxe_pipeline.manifest import CAMERA_ROLES
-    from oxe_pipeline.plots import _plt, _save
+    from oxe_pipeline.app.plots import _plt, _save
+    from oxe_pipeline.stream.manifest import CAMERA_ROLES
 
     plt = _plt()
     n = min(rows, len(batch["dataset_name"]))
