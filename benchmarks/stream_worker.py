@@ -20,7 +20,7 @@ def main() -> None:
         help="sample RSS every N batches (memory-bound benchmark)",
     )
     args = p.parse_args()
-    from oxe_pipeline.core import resources
+    from oxe_pipeline.core import resources, schema
     from oxe_pipeline.stream import Stream, frames, interleave, manifest
 
     m = manifest.load_manifest(args.manifest)
@@ -32,7 +32,7 @@ def main() -> None:
         for _ in range(args.batches * settings.batch_size):
             f, _ = source.next()
             needed = {}
-            for r in manifest.CAMERA_ROLES:
+            for r in schema.STREAMED_CAMERA_ROLES:
                 for x in (f["obs"][r] or []) + [f["goal"][r]]:
                     if x is not None:
                         needed[(id(x), r)] = (x, settings.image_sizes[r])

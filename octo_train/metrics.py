@@ -41,7 +41,7 @@ def truncate_metrics(run_dir: str, step: int) -> None:
                     keep.append(line)
             except (ValueError, KeyError):  # a line cut off by a kill
                 continue
-    from oxe_pipeline.io.rlds import write_bytes_atomically
+    from oxe_pipeline.core.files import write_bytes_atomically
 
     write_bytes_atomically(path, "".join(keep).encode())
 

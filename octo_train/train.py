@@ -310,7 +310,7 @@ def train(
         "normalization": manifest["stream"]["normalization"],
     }
     if not (resume and os.path.exists(run_file)):
-        from oxe_pipeline.io.rlds import write_json_atomically
+        from oxe_pipeline.core.files import write_json_atomically
 
         write_json_atomically(run_file, run_info)
 
@@ -393,7 +393,7 @@ def train(
 
 def read_run(run_dir: str) -> dict[str, Any] | None:
     """A run's run.json (model and training configs, spec, statistics), None if it has none."""
-    from oxe_pipeline.io.rlds import read_json
+    from oxe_pipeline.core.files import read_json
 
     path = os.path.join(run_dir, RUN_FILE)
     return read_json(path) if os.path.exists(path) else None

@@ -16,7 +16,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-OPEN, CLOSED = 1.0, 0.0
+from oxe_pipeline.core.schema import GRIPPER_CLOSED, GRIPPER_OPEN
+
+OPEN, CLOSED = GRIPPER_OPEN, GRIPPER_CLOSED  # the standard schema's absolute values
 
 
 @dataclasses.dataclass(frozen=True)

@@ -10,8 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from oxe_pipeline.core import schema
 from oxe_pipeline.core.errors import EpisodeError
-from oxe_pipeline.io import image_codec
-from oxe_pipeline.io import rlds
+from oxe_pipeline.io import image_codec, rlds
 from standardizers.spec import Standardizer
 
 if TYPE_CHECKING:
@@ -112,7 +111,7 @@ class EpisodeConverter:
             size = self.layout.image_sizes[role]
             frames = std["images"].get(role)
             key = schema.image_key(role)
-            metadata[f"has_image_{role}"] = frames is not None
+            metadata[schema.image_flag_key(role)] = frames is not None
             if frames is None:
                 observation[key] = [image_codec.blank_jpeg(size)] * n
                 continue

@@ -38,7 +38,7 @@ from oxe_pipeline.convert.units import (
     save_accumulator,
     unit_statistics,
 )
-from oxe_pipeline.core import schema
+from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import EpisodeError, OutputError, SourceError, SpecError
 from oxe_pipeline.io import rlds
 from standardizers.spec import Standardizer
@@ -124,7 +124,7 @@ def run_fingerprint(
     layout, the output-affecting options, and the source's metadata and shard sizes."""
     source_meta = {}
     for name in ("dataset_info.json", "features.json"):
-        source_meta[name] = rlds.file_sha256(os.path.join(source.path, name))
+        source_meta[name] = files.file_sha256(os.path.join(source.path, name))
     shards = {
         split: [(os.path.basename(s.path), os.path.getsize(s.path)) for s in refs]
         for split, refs in source.shards.items()
@@ -179,7 +179,7 @@ class _Progress:
             path = os.path.join(self.staging_dir, name)
             try:
                 if name.endswith(".done.json"):
-                    n += rlds.read_json(path)["episodes_read"]
+                    n += files.read_json(path)["episodes_read"]
                 elif name.endswith(".progress"):
                     with open(path) as f:
                         n += int(f.read() or 0)
@@ -292,7 +292,7 @@ def _prepare_staging(staging_dir: str, fingerprint: str) -> None:
     plan_path = os.path.join(staging_dir, PLAN_FILE)
     if os.path.isdir(staging_dir):
         try:
-            previous = rlds.read_json(plan_path).get("fingerprint")
+            previous = files.read_json(plan_path).get("fingerprint")
         except (OSError, ValueError):
             previous = None
         if previous != fingerprint:
@@ -304,7 +304,7 @@ def _prepare_staging(staging_dir: str, fingerprint: str) -> None:
     for name in os.listdir(staging_dir):
         if ".tmp-" in name:  # a write cut off by a killed run (we hold the lock: nobody else's)
             os.remove(os.path.join(staging_dir, name))
-    rlds.write_json_atomically(plan_path, {"fingerprint": fingerprint})
+    files.write_json_atomically(plan_path, {"fingerprint": fingerprint})
 
 
 def _make_dofn(converter: EpisodeConverter, staging_dir: str, fingerprint: str):
@@ -381,7 +381,7 @@ def _run_pipeline(converter, todo, staging_dir, fingerprint, options) -> None:
     except Exception as exc:
         failure = os.path.join(staging_dir, FAILURE_FILE)
         if os.path.exists(failure):
-            rec = rlds.read_json(failure)
+            rec = files.read_json(failure)
             if rec.get("kind") == "output":
                 raise OutputError(rec["reason"]) from None
             raise EpisodeError(
@@ -482,9 +482,9 @@ def _finalize(
         "schema_version": schema.SCHEMA_VERSION,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    rlds.write_json_atomically(os.path.join(staging_dir, schema.CONVERSION_FILE), conversion)
+    files.write_json_atomically(os.path.join(staging_dir, schema.CONVERSION_FILE), conversion)
     if num_filtered:
-        rlds.write_json_atomically(
+        files.write_json_atomically(
             os.path.join(staging_dir, schema.FILTERED_EPISODES_FILE),
             {
                 "dataset": std.name,
@@ -494,7 +494,7 @@ def _finalize(
             },
         )
     if skipped:
-        rlds.write_json_atomically(
+        files.write_json_atomically(
             os.path.join(staging_dir, schema.BAD_EPISODES_FILE),
             {"dataset": std.name, "num_skipped": len(skipped), "episodes": skipped},
         )

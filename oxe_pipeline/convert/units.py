@@ -17,6 +17,7 @@ from typing import Any
 
 from oxe_pipeline import stats
 from oxe_pipeline.convert.episode import EpisodeConverter, EpisodeFiltered
+from oxe_pipeline.core import files
 from oxe_pipeline.core.errors import EpisodeError, OutputError
 from oxe_pipeline.io import rlds, tfrecord
 
@@ -73,7 +74,7 @@ def _stats_path(staging_dir: str, shard_name: str) -> str:
 
 
 def save_accumulator(path: str, acc: stats.StatsAccumulator) -> None:
-    rlds.write_bytes_atomically(path, pickle.dumps(acc, protocol=pickle.HIGHEST_PROTOCOL))
+    files.write_bytes_atomically(path, pickle.dumps(acc, protocol=pickle.HIGHEST_PROTOCOL))
 
 
 def load_accumulator(path: str) -> stats.StatsAccumulator:
@@ -151,7 +152,7 @@ def convert_unit(
                 acc.num_skipped += 1
             _write_text(progress, str(offset + 1))
     except EpisodeError as exc:
-        rlds.write_json_atomically(os.path.join(staging_dir, FAILURE_FILE), exc.as_record())
+        files.write_json_atomically(os.path.join(staging_dir, FAILURE_FILE), exc.as_record())
         raise
     try:
         path = os.path.join(staging_dir, shard_name)
@@ -181,13 +182,13 @@ def convert_unit(
         "num_examples": len(records),
         "num_steps": steps,
         "num_bytes": num_bytes,
-        "sha256": rlds.file_sha256(path),
+        "sha256": files.file_sha256(path),
         "episodes_read": unit.num_episodes,
         "skipped": skipped,
         "filtered": filtered,
         "warnings": warnings,
     }
-    rlds.write_json_atomically(_marker_path(staging_dir, shard_name), marker)
+    files.write_json_atomically(_marker_path(staging_dir, shard_name), marker)
     if os.path.exists(progress):
         os.remove(progress)
     return marker
@@ -233,7 +234,7 @@ def _records_with_location(converter: EpisodeConverter, unit: WorkUnit, skip: bo
 
 def _try_write_failure(staging_dir: str, failure: dict) -> None:
     try:
-        rlds.write_json_atomically(os.path.join(staging_dir, FAILURE_FILE), failure)
+        files.write_json_atomically(os.path.join(staging_dir, FAILURE_FILE), failure)
     except OSError:
         pass  # the disk is full: the error still reaches the user through the exception
 
@@ -245,7 +246,7 @@ def load_marker(staging_dir: str, shard_name: str, fingerprint: str) -> dict | N
     if not os.path.exists(path):
         return None
     try:
-        marker = rlds.read_json(path)
+        marker = files.read_json(path)
     except ValueError:
         return None
     shard = os.path.join(staging_dir, shard_name)
@@ -259,4 +260,4 @@ def load_marker(staging_dir: str, shard_name: str, fingerprint: str) -> dict | N
 
 
 def _write_text(path: str, text: str) -> None:
-    rlds.write_bytes_atomically(path, text.encode(), durable=False)
+    files.write_bytes_atomically(path, text.encode(), durable=False)

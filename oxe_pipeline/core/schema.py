@@ -75,17 +75,54 @@ ACTION_ENCODINGS: dict[str, dict[str, Any]] = {
     },
 }
 
-# Keys, as flat paths inside an episode, that downstream code relies on.
-STEP_IMAGE_KEY = "observation/image_{role}"
-STEP_PROPRIO_KEY = "observation/proprio"
-EPISODE_FLAG_KEY = "has_image_{role}"
+# The cameras the training stream delivers, in batch order (a secondary camera is converted
+# when asked for, never streamed).
+STREAMED_CAMERA_ROLES = ("primary", "wrist")
+
+# Keys as flat ``/``-joined paths, the way io.rlds hands an episode out (``{"steps": {...},
+# "episode_metadata": {...}}``); conversion writes them, statistics, stream and evaluation read them.
+ACTION_KEY = "action"
+PROPRIO_KEY = "observation/proprio"
+LANGUAGE_KEY = "language_instruction"
+HAS_LANGUAGE_PATH = "episode_metadata/has_language"
 
 
 def image_key(role: str) -> str:
-    """Step key of a camera role, e.g. ``image_key("wrist") -> "image_wrist"``."""
+    """Key of a camera role inside ``observation``, e.g. ``image_key("wrist") -> "image_wrist"``."""
     if role not in CAMERA_ROLES:
         raise ValueError(f"unknown camera role {role!r}; known: {', '.join(CAMERA_ROLES)}")
     return f"image_{role}"
+
+
+def observation_image_key(role: str) -> str:
+    """Step key (and batch key) of a camera's frames: ``"observation/image_primary"``."""
+    return f"observation/{image_key(role)}"
+
+
+def image_flag_key(role: str) -> str:
+    """Episode-metadata key of a camera's presence flag: ``"has_image_wrist"``."""
+    return f"has_{image_key(role)}"
+
+
+def image_flag_path(role: str) -> str:
+    """The same flag as a flat path of a read episode: ``"episode_metadata/has_image_wrist"``."""
+    return f"episode_metadata/{image_flag_key(role)}"
+
+
+# Batch keys of the training stream (Octo's layout) that are not step keys.
+def task_image_key(role: str) -> str:
+    """The goal image of a camera in a batch: ``"task/image_primary"``."""
+    return f"task/{image_key(role)}"
+
+
+def observation_mask_key(role: str) -> str:
+    """Per-timestep presence mask of a camera in a batch."""
+    return f"observation/pad_mask_dict/{image_key(role)}"
+
+
+def task_mask_key(role: str) -> str:
+    """Presence mask of a camera's goal image in a batch."""
+    return f"task/pad_mask_dict/{image_key(role)}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,7 +172,7 @@ def standard_features(layout: StandardLayout):
         "reward": f.Scalar(dtype=np.float32),
         "discount": f.Scalar(dtype=np.float32),
     }
-    metadata = {f"has_image_{role}": f.Scalar(dtype=np.bool_) for role in layout.cameras}
+    metadata = {image_flag_key(role): f.Scalar(dtype=np.bool_) for role in layout.cameras}
     metadata.update(
         {
             "has_language": f.Scalar(dtype=np.bool_),

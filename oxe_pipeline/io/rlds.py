@@ -12,16 +12,13 @@ The writer puts examples in shards in the order given (no hashing), names them t
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import os
-import uuid
 from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 
-from oxe_pipeline.core import schema
+from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import SourceError
 from oxe_pipeline.io import tfrecord
 
@@ -309,45 +306,7 @@ def write_dataset_metadata(
     info.write_to_directory(directory)
 
 
-def file_sha256(path: str) -> str:
-    """Hex sha256 of a file's bytes, read in 1 MiB chunks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def read_conversion(dataset_dir: str) -> dict[str, Any]:
     """The ``oxe_conversion.json`` record of a standardized dataset ({} when it has none)."""
     path = os.path.join(dataset_dir, schema.CONVERSION_FILE)
-    return read_json(path) if os.path.exists(path) else {}
-
-
-def read_json(path: str) -> Any:
-    with open(path) as f:
-        return json.load(f)
-
-
-def write_bytes_atomically(path: str, data: bytes, *, durable: bool = True) -> None:
-    """Write ``data`` to ``path`` through ``PATH.tmp-XXXXXXXX`` and a rename, so ``path`` is
-    never half-written; the temporary file is removed on failure. ``durable`` fsyncs first
-    (off for files rewritten constantly, like progress counters)."""
-    tmp = f"{path}.tmp-{uuid.uuid4().hex[:8]}"
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            if durable:
-                f.flush()
-                os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
-def write_json_atomically(path: str, obj: Any) -> None:
-    """Write JSON via a temporary file and a rename (never a half-written file)."""
-    text = json.dumps(obj, indent=2, sort_keys=True) + "\n"
-    write_bytes_atomically(path, text.encode())
+    return files.read_json(path) if os.path.exists(path) else {}

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import os
 import struct
-import uuid
 from collections.abc import Iterable, Iterator
 
 import google_crc32c
+
+from oxe_pipeline.core import files
 
 _MASK_DELTA = 0xA282EAD8
 
@@ -117,18 +118,9 @@ def write_records_atomically(path: str, records: Iterable[bytes]) -> int:
     """Write records to ``path`` through a temporary file, fsync and rename; return the size.
 
     A crash (or a full disk) leaves no file under ``path``; the temporary file is removed."""
-    tmp = f"{path}.tmp-{uuid.uuid4().hex[:8]}"
-    try:
-        with open(tmp, "wb") as f:
-            for record in records:
-                f.write(encode_record(record))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with files.atomic_output(path) as f:
+        for record in records:
+            f.write(encode_record(record))
     return os.path.getsize(path)
 
 

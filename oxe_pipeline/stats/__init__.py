@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from oxe_pipeline.core import schema
+from oxe_pipeline.core import files, schema
 from oxe_pipeline.io import rlds
 
 STATS_FILE = "dataset_statistics.json"
@@ -187,17 +187,19 @@ def accumulate_split(path: str, split: str) -> StatsAccumulator:
         steps, meta = ep["steps"], ep["episode_metadata"]
         acc.add_episode(
             steps["action"],
-            steps["observation/proprio"],
+            steps[schema.PROPRIO_KEY],
             steps["language_instruction"],
-            bool(meta.get("episode_metadata/has_image_primary", True)),
-            bool(meta.get("episode_metadata/has_image_wrist", False)),
+            bool(meta.get(schema.image_flag_path("primary"), True)),
+            bool(meta.get(schema.image_flag_path("wrist"), False)),
         )
         enc = meta.get("episode_metadata/action_encoding")
         if enc and not acc.action_encoding:
             acc.action_encoding = schema.as_text(enc)
     bad = os.path.join(path, schema.BAD_EPISODES_FILE)
     if os.path.exists(bad):
-        acc.num_skipped = sum(1 for e in rlds.read_json(bad)["episodes"] if e.get("split") == split)
+        acc.num_skipped = sum(
+            1 for e in files.read_json(bad)["episodes"] if e.get("split") == split
+        )
     acc.num_filtered = int((conversion.get("num_filtered_by_split") or {}).get(split, 0))
     return acc
 
@@ -233,8 +235,8 @@ def dataset_fingerprint(
     standardizer and version the data was written with, and the registry's current version of
     that standardizer. ``known`` (name -> {size, mtime, sha256}) lets unchanged shards (same size
     and mtime, as after a move) skip re-hashing. Returns (fingerprint, shard table)."""
-    info = rlds.read_json(os.path.join(path, "dataset_info.json"))
-    features = rlds.file_sha256(os.path.join(path, "features.json"))
+    info = files.read_json(os.path.join(path, "dataset_info.json"))
+    features = files.file_sha256(os.path.join(path, "features.json"))
     splits = [(s["name"], s.get("shardLengths")) for s in info.get("splits", [])]
     table = {}
     for name in shard_files(path):
@@ -244,7 +246,7 @@ def dataset_fingerprint(
         if prev and prev.get("size") == st.st_size and prev.get("mtime") == st.st_mtime_ns:
             sha = prev["sha256"]
         else:
-            sha = rlds.file_sha256(full)
+            sha = files.file_sha256(full)
         table[name] = {"size": st.st_size, "mtime": st.st_mtime_ns, "sha256": sha}
     conv = rlds.read_conversion(path)
     payload = {
@@ -292,7 +294,7 @@ def statistics_document(per_split: dict[str, StatsAccumulator], path: str) -> di
 def write_statistics(path: str, doc: dict[str, Any], fingerprint: str, shard_table: dict) -> None:
     """Write dataset_statistics.json (atomically) and the per-dimension parquet table."""
     doc = dict(doc, fingerprint=fingerprint, shard_table=shard_table)
-    rlds.write_json_atomically(os.path.join(path, STATS_FILE), doc)
+    files.write_json_atomically(os.path.join(path, STATS_FILE), doc)
     write_table(os.path.join(path, STATS_TABLE), doc)
 
 
@@ -317,7 +319,7 @@ def write_table(path: str, doc: dict[str, Any]) -> None:
             )
     buf = io.BytesIO()
     pl.DataFrame(rows).write_parquet(buf)
-    rlds.write_bytes_atomically(path, buf.getvalue())
+    files.write_bytes_atomically(path, buf.getvalue())
 
 
 def compute_statistics(path: str) -> dict[str, Any]:
@@ -337,7 +339,7 @@ def load_statistics(path: str, *, recompute: bool = False) -> tuple[dict[str, An
     cached = None
     if os.path.exists(cached_path) and not recompute:
         try:
-            cached = rlds.read_json(cached_path)
+            cached = files.read_json(cached_path)
         except ValueError:
             cached = None
     fingerprint, table = dataset_fingerprint(path, (cached or {}).get("shard_table"))
@@ -362,9 +364,9 @@ def find_datasets(path: str) -> list[str]:
     if os.path.exists(os.path.join(path, "dataset_info.json")):
         return [path]
     found = []
-    for root, dirs, files in os.walk(path):
+    for root, dirs, names in os.walk(path):
         dirs[:] = sorted(d for d in dirs if not d.startswith("."))
-        if "dataset_info.json" in files and "features.json" in files:
+        if "dataset_info.json" in names and "features.json" in names:
             found.append(root)
             dirs[:] = []
     return found

@@ -7,8 +7,9 @@ from typing import Any
 
 import numpy as np
 
+from oxe_pipeline.core import schema
 from oxe_pipeline.stream import frames
-from oxe_pipeline.stream.manifest import CAMERA_ROLES, StreamSettings
+from oxe_pipeline.stream.manifest import StreamSettings
 
 
 def allocate_batch(
@@ -17,15 +18,15 @@ def allocate_batch(
     w = settings.window
     dtype = np.float32 if settings.image_format == "float" else np.uint8
     out: dict[str, Any] = {}
-    for role in CAMERA_ROLES:
+    for role in schema.STREAMED_CAMERA_ROLES:
         if role not in settings.image_sizes:
             continue
         h, wd = settings.image_sizes[role]
-        out[f"observation/image_{role}"] = np.zeros((batch, w, h, wd, 3), dtype)
-        out[f"task/image_{role}"] = np.zeros((batch, h, wd, 3), dtype)
-        out[f"observation/pad_mask_dict/image_{role}"] = np.zeros((batch, w), bool)
-        out[f"task/pad_mask_dict/image_{role}"] = np.zeros(batch, bool)
-    out["observation/proprio"] = np.zeros((batch, w, proprio_dim), np.float32)
+        out[schema.observation_image_key(role)] = np.zeros((batch, w, h, wd, 3), dtype)
+        out[schema.task_image_key(role)] = np.zeros((batch, h, wd, 3), dtype)
+        out[schema.observation_mask_key(role)] = np.zeros((batch, w), bool)
+        out[schema.task_mask_key(role)] = np.zeros(batch, bool)
+    out[schema.PROPRIO_KEY] = np.zeros((batch, w, proprio_dim), np.float32)
     out["observation/pad_mask_dict/proprio"] = np.zeros((batch, w), bool)
     out["observation/timestep_pad_mask"] = np.zeros((batch, w), bool)
     out["task/language_instruction"] = np.empty(batch, object)
@@ -66,7 +67,7 @@ def materialize(
         return cache[key]
 
     k = frames.AUGMENT_DRAWS
-    for c, role in enumerate(CAMERA_ROLES):
+    for c, role in enumerate(schema.STREAMED_CAMERA_ROLES):
         if role not in settings.image_sizes:
             continue
         size = settings.image_sizes[role]
@@ -87,17 +88,17 @@ def materialize(
             for j, data in enumerate(window):
                 if data is not None:
                     _store(
-                        out[f"observation/image_{role}"][b, j],
+                        out[schema.observation_image_key(role)][b, j],
                         decoded(data),
                         size,
                         obs_aug,
                         as_float,
                     )
-                    out[f"observation/pad_mask_dict/image_{role}"][b, j] = True
+                    out[schema.observation_mask_key(role)][b, j] = True
         if goal is not None:
-            _store(out[f"task/image_{role}"][b], decoded(goal), size, goal_aug, as_float)
-            out[f"task/pad_mask_dict/image_{role}"][b] = True
-    out["observation/proprio"][b] = frame["proprio"]
+            _store(out[schema.task_image_key(role)][b], decoded(goal), size, goal_aug, as_float)
+            out[schema.task_mask_key(role)][b] = True
+    out[schema.PROPRIO_KEY][b] = frame["proprio"]
     out["observation/pad_mask_dict/proprio"][b] = frame["timestep_pad_mask"]
     out["observation/timestep_pad_mask"][b] = frame["timestep_pad_mask"]
     out["task/language_instruction"][b] = frame["language"]

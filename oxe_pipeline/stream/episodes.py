@@ -13,7 +13,7 @@ from oxe_pipeline.core import schema
 from oxe_pipeline.core.errors import OxeError
 from oxe_pipeline.io import rlds, tfrecord
 from oxe_pipeline.stream import trajectory
-from oxe_pipeline.stream.manifest import CAMERA_ROLES, StreamSettings
+from oxe_pipeline.stream.manifest import StreamSettings
 
 
 class EpisodeIndex:
@@ -116,7 +116,7 @@ class DatasetFrames:
             steps["action"], self.action_stats, s.normalization, self.action_stats.get("mask")
         )
         proprio = trajectory.normalize(
-            steps["observation/proprio"],
+            steps[schema.PROPRIO_KEY],
             self.proprio_stats,
             s.normalization,
             self.proprio_stats.get("mask"),
@@ -125,13 +125,15 @@ class DatasetFrames:
         proprio = _pad_last(proprio, self.proprio_dim)
         action_valid = np.zeros(self.action_dim, bool)
         action_valid[: steps["action"].shape[1]] = True
-        language = steps["language_instruction"]
-        has_language = bool(meta.get("episode_metadata/has_language", any(language)))
+        language = steps[schema.LANGUAGE_KEY]
+        has_language = bool(meta.get(schema.HAS_LANGUAGE_PATH, any(language)))
         has = {  # a camera the manifest's image_sizes leave out is not streamed
-            r: bool(meta.get(f"episode_metadata/has_image_{r}", False)) and r in s.image_sizes
-            for r in CAMERA_ROLES
+            r: bool(meta.get(schema.image_flag_path(r), False)) and r in s.image_sizes
+            for r in schema.STREAMED_CAMERA_ROLES
         }
-        images = {r: steps.get(f"observation/image_{r}") for r in CAMERA_ROLES}
+        images = {
+            r: steps.get(schema.observation_image_key(r)) for r in schema.STREAMED_CAMERA_ROLES
+        }
 
         goals = (
             trajectory.uniform_goal_indices(length, rng)
@@ -161,11 +163,11 @@ class DatasetFrames:
                         ]
                         if has[r]
                         else None
-                        for r in CAMERA_ROLES
+                        for r in schema.STREAMED_CAMERA_ROLES
                     },
                     "goal": {
                         r: images[r][goals[t]] if has[r] and use_goal[t] else None
-                        for r in CAMERA_ROLES
+                        for r in schema.STREAMED_CAMERA_ROLES
                     },
                     "timestep_pad_mask": pad[t],
                     "proprio": np.where(pad[t][:, None], proprio[hist[t]], 0.0).astype(np.float32),

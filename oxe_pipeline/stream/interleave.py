@@ -7,12 +7,13 @@ from typing import Any
 
 import numpy as np
 
+from oxe_pipeline.core import schema
 from oxe_pipeline.stream import frames
 from oxe_pipeline.stream.episodes import DatasetFrames, EpisodeIndex
-from oxe_pipeline.stream.manifest import CAMERA_ROLES, StreamSettings
+from oxe_pipeline.stream.manifest import StreamSettings
 
 # uniforms one sample's augmentation consumes: (obs, goal) x cameras
-SAMPLE_DRAWS = 2 * len(CAMERA_ROLES) * frames.AUGMENT_DRAWS
+SAMPLE_DRAWS = 2 * len(schema.STREAMED_CAMERA_ROLES) * frames.AUGMENT_DRAWS
 
 
 class ShuffleBuffer:

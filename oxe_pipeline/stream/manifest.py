@@ -12,7 +12,7 @@ import os
 import time
 from typing import Any
 
-from oxe_pipeline.core import schema
+from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import OxeError
 from oxe_pipeline.core.settings_files import check_keys
 from oxe_pipeline.io import rlds
@@ -20,7 +20,6 @@ from oxe_pipeline.io import rlds
 MANIFEST_VERSION = 1
 
 
-CAMERA_ROLES = ("primary", "wrist")  # the cameras the stream delivers, in batch order
 CAMERA_OFF = "off"  # image_sizes = {wrist = "off"}: that camera is not streamed
 
 
@@ -54,7 +53,9 @@ class StreamSettings:
     shuffle_buffer: int = 100_000
     normalization: str = "normal"
     image_sizes: dict[str, tuple[int, int]] = dataclasses.field(
-        default_factory=lambda: {r: schema.DEFAULT_IMAGE_SIZES[r] for r in CAMERA_ROLES}
+        default_factory=lambda: {
+            r: schema.DEFAULT_IMAGE_SIZES[r] for r in schema.STREAMED_CAMERA_ROLES
+        }
     )
     augment: bool = True
     image_format: str = "uint8"
@@ -72,11 +73,11 @@ class StreamSettings:
         data = dict(data)
         if "image_sizes" in data:
             given = dict(data["image_sizes"])
-            unknown = set(given) - set(CAMERA_ROLES)
+            unknown = set(given) - set(schema.STREAMED_CAMERA_ROLES)
             if unknown:
                 raise OxeError(
                     f"stream settings: image_sizes names cameras {sorted(unknown)}; "
-                    f"it takes {', '.join(CAMERA_ROLES)}"
+                    f"it takes {', '.join(schema.STREAMED_CAMERA_ROLES)}"
                 )
             sizes = {**cls().image_sizes, **given}  # a camera not named keeps its default size
             data["image_sizes"] = {
@@ -95,7 +96,7 @@ class StreamSettings:
         d = dataclasses.asdict(self)
         d["image_sizes"] = {
             k: list(self.image_sizes[k]) if k in self.image_sizes else CAMERA_OFF
-            for k in CAMERA_ROLES
+            for k in schema.STREAMED_CAMERA_ROLES
         }
         return d
 
@@ -192,7 +193,7 @@ def build_manifest(
 
 def write_manifest(manifest: dict[str, Any], path: str) -> None:
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    rlds.write_json_atomically(path, manifest)
+    files.write_json_atomically(path, manifest)
 
 
 def load_manifest(path: str, *, verify: bool = True) -> dict[str, Any]:
@@ -201,7 +202,7 @@ def load_manifest(path: str, *, verify: bool = True) -> dict[str, Any]:
     if not os.path.exists(path):
         raise OxeError(f"manifest {path} does not exist (build one with `oxe mix build`)")
     try:
-        manifest = rlds.read_json(path)
+        manifest = files.read_json(path)
     except ValueError as exc:
         raise OxeError(f"manifest {path} is not valid JSON: {exc}") from None
     if manifest.get("manifest_version") != MANIFEST_VERSION:
@@ -229,7 +230,7 @@ def _shard_hint(path: str):
     cached = os.path.join(path, stats.STATS_FILE)
     if os.path.exists(cached):
         try:
-            return rlds.read_json(cached).get("shard_table")
+            return files.read_json(cached).get("shard_table")
         except ValueError:
             return None
     return None
