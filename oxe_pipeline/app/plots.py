@@ -2,26 +2,15 @@
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 import numpy as np
 
+from oxe_pipeline.core import figures
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: str) -> str:
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    _plt().close(fig)
-    return path
+# the demo report's names for these two (app/demo_report.py)
+_plt = figures.pyplot
+_save = figures.save_figure
 
 
 ACTION_LABELS = ["dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"]
@@ -29,7 +18,7 @@ ACTION_LABELS = ["dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"]
 
 def plot_dataset_statistics(st: dict[str, Any], path: str, title: str = "") -> str:
     """Per-dimension action histograms and the episode-length histogram -> PNG at ``path``."""
-    plt = _plt()
+    plt = figures.pyplot()
     hists = st["histograms"]["action"]
     n = len(hists) + 1
     cols = 4
@@ -47,7 +36,7 @@ def plot_dataset_statistics(st: dict[str, Any], path: str, title: str = "") -> s
         or f"{st.get('dataset', '')}: {st['num_trajectories']} episodes, {st['num_transitions']} transitions"
     )
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save_figure(fig, path)
 
 
 def _bar(ax, h: dict, label: str, color: str = "tab:blue") -> None:
@@ -62,7 +51,7 @@ def plot_mixture_shares(rows: list[dict[str, Any]], path: str, title: str = "") 
     """A pie of sampling shares like Figure 3 of the Octo report -> PNG at ``path``.
 
     rows: [{"name", "share"}]; slices under 1.5% are labelled only in the legend."""
-    plt = _plt()
+    plt = figures.pyplot()
     rows = sorted(rows, key=lambda r: -r["share"])
     shares = [r["share"] for r in rows]
     names = [r["name"].replace("_converted_externally_to_rlds", "") for r in rows]
@@ -87,14 +76,14 @@ def plot_mixture_shares(rows: list[dict[str, Any]], path: str, title: str = "") 
     )
     ax.set_title(title)
     ax.axis("equal")
-    return _save(fig, path)
+    return figures.save_figure(fig, path)
 
 
 def plot_action_comparison(
     before: dict[str, np.ndarray], after: dict[str, np.ndarray], path: str, dims=(0, 2, 6)
 ) -> str:
     """Histograms of chosen action dims per dataset, raw (before) vs standardized (after)."""
-    plt = _plt()
+    plt = figures.pyplot()
     names = list(after)
     fig, axes = plt.subplots(2, len(dims), figsize=(4 * len(dims), 6))
     for j, d in enumerate(dims):
@@ -109,4 +98,4 @@ def plot_action_comparison(
             ax.tick_params(labelsize=7)
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save_figure(fig, path)

@@ -12,6 +12,9 @@ import os
 import time
 from typing import Any
 
+from mixtures import load_mixture
+from mixtures.resolve import resolve
+from oxe_pipeline import stats
 from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import OxeError
 from oxe_pipeline.core.settings_files import check_keys
@@ -105,9 +108,6 @@ def build_manifest(
     mixture_name_or_file: str, data_dir: str, stream: dict[str, Any] | None = None
 ) -> dict[str, Any]:
     """Resolve a mixture against ``data_dir`` (datasets must be converted there) -> manifest dict."""
-    from mixtures import load_mixture
-    from mixtures.resolve import resolve
-
     mixture = load_mixture(mixture_name_or_file)
     settings = StreamSettings.from_dict(merge_stream(mixture.stream, stream))
     res = resolve(mixture, data_dir, require_data=True)
@@ -210,8 +210,6 @@ def load_manifest(path: str, *, verify: bool = True) -> dict[str, Any]:
             f"manifest {path}: version {manifest.get('manifest_version')} is not {MANIFEST_VERSION}"
         )
     if verify:
-        from oxe_pipeline import stats
-
         for d in manifest["datasets"]:
             if not os.path.exists(os.path.join(d["path"], "dataset_info.json")):
                 raise OxeError(f"manifest {path}: dataset {d['name']} is gone from {d['path']}")
@@ -225,8 +223,6 @@ def load_manifest(path: str, *, verify: bool = True) -> dict[str, Any]:
 
 
 def _shard_hint(path: str):
-    from oxe_pipeline import stats
-
     cached = os.path.join(path, stats.STATS_FILE)
     if os.path.exists(cached):
         try:

@@ -7,6 +7,12 @@ import time
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
+
+from oxe_pipeline.core import figures, schema
+from oxe_pipeline.core.resources import peak_rss_mb
+from oxe_pipeline.stream.manifest import load_manifest
+from oxe_pipeline.stream.training_stream import Stream
 
 
 def sample_stream(
@@ -18,12 +24,6 @@ def sample_stream(
     overrides: dict | None = None,
 ) -> dict[str, Any]:
     """Stream ``batches`` batches and measure them. Returns a report dict."""
-    from tqdm import tqdm
-
-    from oxe_pipeline.core.resources import peak_rss_mb
-    from oxe_pipeline.stream import Stream
-    from oxe_pipeline.stream.manifest import load_manifest
-
     manifest = load_manifest(manifest_path)
     counts: collections.Counter = collections.Counter()
     first = None
@@ -60,6 +60,7 @@ def sample_stream(
 
 
 def format_report(r: dict[str, Any]) -> str:
+    """A ``sample_stream`` report as a few lines of text: speed, memory, shares vs targets."""
     lines = [
         f"{r['samples']} samples in {r['batches']} batches: {r['samples_per_s']:.0f} samples/s, peak RSS {r['peak_rss_mb']:.0f} MB"
     ]
@@ -72,6 +73,7 @@ def format_report(r: dict[str, Any]) -> str:
 
 
 def _to_uint8(img: np.ndarray) -> np.ndarray:
+    """A streamed image (uint8, or float in [-1, 1]) as uint8 [H, W, 3]."""
     if img.dtype == np.uint8:
         return img
     return np.clip((img + 1.0) * 127.5, 0, 255).astype(np.uint8)
@@ -79,34 +81,31 @@ def _to_uint8(img: np.ndarray) -> np.ndarray:
 
 def save_grid(batch: dict[str, np.ndarray], path: str, rows: int = 6) -> str:
     """One row per sample: history frames, the goal image, the instruction and dataset."""
-    from oxe_pipeline.app.plots import _plt, _save
-    from oxe_pipeline.stream.manifest import CAMERA_ROLES
-
-    plt = _plt()
+    plt = figures.pyplot()
     n = min(rows, len(batch["dataset_name"]))
-    roles = [r for r in CAMERA_ROLES if f"observation/image_{r}" in batch]
+    roles = [r for r in schema.STREAMED_CAMERA_ROLES if schema.observation_image_key(r) in batch]
     main = roles[0]  # the primary camera, or the wrist when the primary is not streamed
     extra = list(roles[1:])
-    w = batch[f"observation/image_{main}"].shape[1]
+    w = batch[schema.observation_image_key(main)].shape[1]
     cols = w + 1 + len(extra)
     fig, axes = plt.subplots(n, cols, figsize=(2.2 * cols, 2.3 * n), squeeze=False)
     for i in range(n):
         for j in range(w):
             ax = axes[i, j]
-            ax.imshow(_to_uint8(batch[f"observation/image_{main}"][i, j]))
+            ax.imshow(_to_uint8(batch[schema.observation_image_key(main)][i, j]))
             ax.set_title(
                 f"t-{w - 1 - j}"
                 + ("" if batch["observation/timestep_pad_mask"][i, j] else " (pad)"),
                 fontsize=8,
             )
-        axes[i, w].imshow(_to_uint8(batch[f"task/image_{main}"][i]))
+        axes[i, w].imshow(_to_uint8(batch[schema.task_image_key(main)][i]))
         axes[i, w].set_title(
-            "goal" if batch[f"task/pad_mask_dict/image_{main}"][i] else "goal (none)", fontsize=8
+            "goal" if batch[schema.task_mask_key(main)][i] else "goal (none)", fontsize=8
         )
         for k, role in enumerate(extra):
             ax = axes[i, w + 1 + k]
-            ax.imshow(_to_uint8(batch[f"observation/image_{role}"][i, -1]))
-            real = batch[f"observation/pad_mask_dict/image_{role}"][i, -1]
+            ax.imshow(_to_uint8(batch[schema.observation_image_key(role)][i, -1]))
+            real = batch[schema.observation_mask_key(role)][i, -1]
             ax.set_title(role if real else f"{role} (none)", fontsize=8)
         text = batch["task/language_instruction"][i] or "(no language)"
         axes[i, 0].set_ylabel(f"{batch['dataset_name'][i][:22]}\n{text[:30]}", fontsize=7)
@@ -114,4 +113,4 @@ def save_grid(batch: dict[str, np.ndarray], path: str, rows: int = 6) -> str:
             ax.set_xticks([])
             ax.set_yticks([])
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save_figure(fig, path)

@@ -21,9 +21,11 @@ from typing import Any
 import numpy as np
 
 from oxe_pipeline.core.errors import OxeError
-from oxe_pipeline.io import rlds
+from oxe_pipeline.io import catalog, rlds
+from oxe_pipeline.io.image_codec import encode_jpeg
 from oxe_pipeline.synth import scene
 from standardizers import expr as E
+from standardizers import registry
 from standardizers.gripper import get_rule
 from standardizers.spec import Gripper, Standardizer
 
@@ -187,8 +189,6 @@ def make_raw_episode(
     if std is not None:
         roles = {key: role for role, key in std.cameras.items() if key}
     tint = _tint(name)
-    from oxe_pipeline.io.image_codec import encode_jpeg
-
     for path, s in step_specs.items():
         if s["class"] == "Image" or (
             s["dtype"] == "uint8" and len(s["shape"] or []) == 3 and path.startswith("observation/")
@@ -352,14 +352,10 @@ def generate_dataset(
     length: (min, max) steps per episode; mutate: ``f(raw_episode, split, index) -> raw_episode``
     applied before serialization (tests use it to build bad inputs). Same arguments, same bytes.
     """
-    from oxe_pipeline.io import catalog
-
     if spec is None:
         spec = catalog.feature_spec(name)
         version = version or catalog.get(name).get("version")
     if isinstance(std, str):
-        from standardizers import registry
-
         entry = registry.entries().get(name)
         std = entry if isinstance(entry, Standardizer) else None
     spec = resolve_spec(spec, std)
@@ -408,9 +404,6 @@ def raw_episode(
 ) -> tuple[dict, scene.CanonicalEpisode]:
     """One raw episode of catalog dataset ``name`` in parsed (flat) form, and its canonical scene,
     built in memory (nothing written). For tests that poke at raw values."""
-    from oxe_pipeline.io import catalog
-    from standardizers import registry
-
     entry = registry.entries().get(name)
     std = entry if isinstance(entry, Standardizer) else None
     spec = resolve_spec(catalog.feature_spec(name), std)

@@ -1,0 +1,145 @@
+"""`oxe train` (the Octo policy on a manifest's stream) and `oxe demo` (the whole job)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import click
+
+from oxe_pipeline.app.cli_options import echo_json
+
+
+@click.command()
+@click.argument("manifest_path", type=click.Path(exists=True, dir_okay=False))
+@click.option(
+    "--out", "run_dir", required=True, type=click.Path(file_okay=False), help="The run directory."
+)
+@click.option(
+    "--config",
+    "model",
+    default=None,
+    type=click.Choice(["dummy", "octo-mini", "octo-tiny", "octo-small", "octo-base"]),
+    help="Model size  [default: octo-tiny; with --init, the pretrained run's size]",
+)
+@click.option("--steps", type=click.IntRange(min=1), default=1000, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True)
+@click.option("--lr", "learning_rate", type=float, default=3e-4, show_default=True)
+@click.option(
+    "--warmup", "warmup_steps", type=click.IntRange(min=0), default=2000, show_default=True
+)
+@click.option("--eval-every", type=click.IntRange(min=1), default=100, show_default=True)
+@click.option("--checkpoint-every", type=click.IntRange(min=1), default=100, show_default=True)
+@click.option("--log-every", type=click.IntRange(min=1), default=10, show_default=True)
+@click.option(
+    "--text-encoder",
+    type=click.Choice(["use", "t5", "hash"]),
+    default=None,
+    help="Instruction encoder  [default: use; with --init, the pretrained run's]",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Continue the run in --out from its last checkpoint, same data order.",
+)
+@click.option(
+    "--init",
+    "init_from",
+    type=click.Path(exists=True, file_okay=False),
+    help="Finetune: start from this run's parameters.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the final summary as JSON.")
+def train(
+    manifest_path,
+    run_dir,
+    model,
+    steps,
+    batch_size,
+    learning_rate,
+    warmup_steps,
+    eval_every,
+    checkpoint_every,
+    log_every,
+    text_encoder,
+    seed,
+    resume,
+    init_from,
+    as_json,
+):
+    """Train (or finetune) the Octo policy on MANIFEST's stream."""
+    from octo_train.config import TrainConfig  # lazily: octo_train loads JAX and Flax (~2.5 s)
+    from octo_train.train import train as run_training  # lazily: JAX and Flax, as above
+
+    cfg = TrainConfig(
+        steps=steps,
+        batch_size=batch_size,
+        learning_rate=learning_rate,
+        warmup_steps=warmup_steps,
+        eval_every=eval_every,
+        checkpoint_every=checkpoint_every,
+        log_every=log_every,
+        seed=seed,
+        text_encoder=text_encoder,
+    )
+    result = run_training(
+        manifest_path, run_dir, model=model, train_cfg=cfg, resume=resume, init_from=init_from
+    )
+    if as_json:
+        echo_json({**dataclasses.asdict(result), "run_dir": run_dir})
+        return
+    val = f", validation loss {result.val_loss:.4f}" if result.val_loss is not None else ""
+    click.echo(
+        f"trained {result.model} for {result.steps} steps: loss {result.first_loss:.4f} -> {result.last_loss:.4f}{val}; {result.samples_per_s:.1f} samples/s"
+    )
+    click.echo(f"  run: {run_dir} (checkpoints, metrics.jsonl, tensorboard/)")
+
+
+@click.command()
+@click.option("--out", "out_dir", default="demo_out", show_default=True, type=click.Path())
+@click.option(
+    "--minutes",
+    type=float,
+    default=15.0,
+    show_default=True,
+    help="Time budget; training steps are chosen to fit it.",
+)
+@click.option(
+    "--model",
+    default="auto",
+    show_default=True,
+    type=click.Choice(["auto", "dummy", "octo-mini", "octo-tiny", "octo-small"]),
+    help="auto: octo-tiny when it can learn within the budget, else octo-mini.",
+)
+@click.option(
+    "--steps", type=click.IntRange(min=1), help="Training steps per run (default: fit the budget)."
+)
+@click.option(
+    "--episodes",
+    type=click.IntRange(min=2),
+    default=40,
+    show_default=True,
+    help="Generated training episodes per dataset.",
+)
+@click.option("--eval-episodes", type=click.IntRange(min=1), default=6, show_default=True)
+@click.option(
+    "--image-size",
+    type=click.IntRange(min=16),
+    default=64,
+    show_default=True,
+    help="Primary camera size (wrist: half).",
+)
+@click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
+def demo(out_dir, minutes, model, steps, episodes, eval_episodes, image_size, batch_size):
+    """The main job end to end on a built-in default: generate, convert, inspect, mix, train, evaluate, report."""
+    from oxe_pipeline.app.demo import run_demo  # lazily: the demo trains, so it loads JAX and Flax
+
+    run_demo(
+        out_dir,
+        minutes=minutes,
+        model=model,
+        steps=steps,
+        episodes=episodes,
+        eval_episodes=eval_episodes,
+        image_size=image_size,
+        batch_size=batch_size,
+    )
