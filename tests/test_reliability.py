@@ -396,7 +396,8 @@ def test_two_writers_at_once(tmp_path):
 
 FULL_DISK = """
 import errno, sys
-from oxe_pipeline import cli, rlds
+from oxe_pipeline.app import cli
+from oxe_pipeline.io import rlds
 def no_space(path, records):
     raise OSError(errno.ENOSPC, "No space left on device", path)
 rlds.write_records_atomically = no_space  # the disk is full from the first shard on

@@ -89,7 +89,7 @@ def test_same_bytes_in_another_process(tmp_path):
     import subprocess
     import sys
 
-    code = "import sys; from oxe_pipeline import samples; samples.generate_dataset('taco_play', sys.argv[1], episodes={'train': 2}, length=(4, 5))"
+    code = "import sys; from oxe_pipeline.synth import samples; samples.generate_dataset('taco_play', sys.argv[1], episodes={'train': 2}, length=(4, 5))"
     for d in ("a", "b"):
         subprocess.run([sys.executable, "-c", code, str(tmp_path / d)], check=True)
     assert _digest(str(tmp_path / "a" / "taco_play" / "0.1.0")) == _digest(
