@@ -1,4 +1,5 @@
-"""The 25 datasets of Octo's pretraining mixture (``oxe_magic_soup``), as datasheets.
+"""The 25 datasets of Octo's pretraining mixture (``oxe_magic_soup``), as datasheets: the 11 of
+its ``rtx`` mixture in ``octo_rtx``, the other 14 here.
 
 Conventions (camera keys, action layout, gripper rule, proprio, language source) follow Octo's
 ``octo/data/oxe/oxe_dataset_configs.py`` and ``oxe_standardization_transforms.py`` at
@@ -8,214 +9,9 @@ project catalog (oxe_pipeline/io/catalog, built from shared/data/oxe_catalog/oxe
 Where we differ from Octo, the entry's ``notes`` say so.
 """
 
+from standardizers.datasets import octo_rtx
+from standardizers.datasets.octo_rtx import OBS_LANGUAGE, octo_sources
 from standardizers.spec import Cameras, Gripper, Standardizer, eef_delta
-
-OCTO = "octo-models/octo@241fb35 oxe_dataset_configs.py + oxe_standardization_transforms.py"
-FACTS = "shared/reference/oxe_standardization_facts.md, magic-soup row"
-OBS_LANGUAGE = "observation/natural_language_instruction"
-
-
-def _sources(row: str) -> tuple[str, ...]:
-    return (
-        f"{OCTO} ({row})",
-        f"{FACTS} {row}",
-        "feature spec: project catalog (oxe_feature_specs.json)",
-    )
-
-
-FRACTAL = Standardizer(
-    name="fractal20220817_data",
-    version="1.0.0",
-    robot="Google Robot (RT-1)",
-    cameras=Cameras(primary="observation/image"),
-    action=eef_delta(
-        translation="action/world_vector",
-        rotation="action/rotation_delta",
-        gripper=Gripper("action/gripper_closedness_action", "rel2abs"),
-    ),
-    proprio="concat(observation/base_pose_tool_reached, observation/gripper_closed)",
-    language=OBS_LANGUAGE,
-    sources=_sources("1 fractal20220817_data"),
-)
-
-KUKA = Standardizer(
-    name="kuka",
-    version="1.1.0",
-    robot="KUKA iiwa (QT-Opt grasping)",
-    cameras=Cameras(primary="observation/image"),
-    action=eef_delta(
-        translation="action/world_vector",
-        rotation="action/rotation_delta",
-        gripper=Gripper("action/gripper_closedness_action", "rel2abs"),
-    ),
-    proprio="concat(observation/clip_function_input/base_pose_tool_reached, observation/gripper_closed)",
-    language=None,
-    keep_episode_if="episode_metadata/success",
-    sources=_sources("2 kuka") + ("shared/data/README.md (kuka's success-filtered subset)",),
-    notes=(
-        "Language blanked as in Octo (the instruction is uninformative). Octo zlib-decodes "
-        "base_pose_tool_reached; the TFDS spec declares it float32[7], read as declared. Only "
-        "successful grasps are kept (episode_metadata/success), the subset Octo trains on and "
-        "whose 2,455,879 transitions its weights are balanced by; failed ones are counted as "
-        "num_filtered (--no-episode-filter keeps them)."
-    ),
-)
-
-BRIDGE_DATASET = Standardizer(
-    name="bridge_dataset",
-    version="1.0.0",
-    robot="WidowX 250 (BridgeData V2, RAIL's own TFDS copy)",
-    cameras=Cameras(primary="observation/image_0", secondary="observation/image_1"),
-    action=eef_delta(
-        # Octo's relabel_actions: dims 0-5 are the achieved state change, not the command.
-        translation="delta(observation/state[0:3])",
-        rotation="wrap(delta(observation/state[3:6]))",
-        gripper=Gripper("action[6]", "binarize"),
-    ),
-    proprio="observation/state[0:7]",
-    language="language_instruction",
-    drop_last_step=True,
-    sources=_sources("3 bridge_dataset") + ("shared/data/bridge_dataset/1.0.0/features.json",),
-    notes=(
-        "Rotation deltas are wrapped to [-pi, pi) (Octo does not wrap; it matters only when yaw "
-        "crosses +-pi). The last step of each episode is dropped because it has no successor state. "
-        "Gripper binarize differs from Octo in two edge cases: in-between values at the very end "
-        "of an episode take the last decisive value (Octo keeps the raw in-between value, which "
-        "is not a valid absolute gripper), and an episode with no decisive value at all is "
-        "thresholded at 0.5."
-    ),
-)
-
-TACO_PLAY = Standardizer(
-    name="taco_play",
-    version="1.0.0",
-    robot="Franka Panda (TACO-RL play data)",
-    cameras=Cameras(primary="observation/rgb_static", wrist="observation/rgb_gripper"),
-    depth={"primary": "observation/depth_static", "wrist": "observation/depth_gripper"},
-    action=eef_delta(
-        translation="action/rel_actions_world[0:3]",
-        rotation="action/rel_actions_world[3:6]",
-        gripper=Gripper("action/rel_actions_world[6]", "clip"),
-    ),
-    proprio="concat(observation/robot_obs[0:6], observation/robot_obs[7:8])",
-    language=OBS_LANGUAGE,
-    sources=_sources("4 taco_play"),
-)
-
-JACO_PLAY = Standardizer(
-    name="jaco_play",
-    version="1.0.0",
-    robot="Kinova Jaco 2",
-    cameras=Cameras(primary="observation/image", wrist="observation/image_wrist"),
-    action=eef_delta(
-        translation="action/world_vector",
-        rotation="zeros(3)",  # the dataset records no rotation
-        gripper=Gripper("action/gripper_closedness_action", "rel2abs"),
-    ),
-    proprio="observation/end_effector_cartesian_pos",
-    language=OBS_LANGUAGE,
-    sources=_sources("5 jaco_play"),
-)
-
-BERKELEY_CABLE_ROUTING = Standardizer(
-    name="berkeley_cable_routing",
-    version="1.0.0",
-    robot="Franka Panda (cable routing)",
-    cameras=Cameras(
-        primary="observation/image",
-        secondary="observation/top_image",
-        wrist="observation/wrist45_image",
-    ),
-    action=eef_delta(
-        translation="action/world_vector",
-        rotation="action/rotation_delta",
-        gripper=Gripper(None, "constant_closed"),  # the gripper holds the cable throughout
-    ),
-    proprio="observation/robot_state",
-    language=None,
-    sources=_sources("6 berkeley_cable_routing"),
-    notes="No gripper action is recorded; Octo sets it to 0 (closed) for every step. Language blanked as in Octo.",
-)
-
-ROBOTURK = Standardizer(
-    name="roboturk",
-    version="1.0.0",
-    robot="Sawyer (RoboTurk teleoperation)",
-    cameras=Cameras(primary="observation/front_rgb"),
-    action=eef_delta(
-        translation="action/world_vector",
-        rotation="action/rotation_delta",
-        gripper=Gripper("action/gripper_closedness_action", "clip_invert"),
-    ),
-    proprio=None,
-    language=None,
-    sources=_sources("7 roboturk"),
-    notes="No proprio (stored as one zero column, as Octo). Language blanked as in Octo.",
-)
-
-NYU_DOOR_OPENING = Standardizer(
-    name="nyu_door_opening_surprising_effectiveness",
-    version="1.0.0",
-    robot="Hello Stretch (door opening)",
-    cameras=Cameras(primary=None, wrist="observation/image"),
-    action=eef_delta(
-        translation="action/world_vector",
-        rotation="action/rotation_delta",
-        gripper=Gripper("action/gripper_closedness_action", "rel2abs"),
-    ),
-    proprio=None,
-    language=None,
-    sources=_sources("8 nyu_door_opening_surprising_effectiveness"),
-    notes="Its only camera is a wrist camera; the primary is padding. Language blanked as in Octo.",
-)
-
-VIOLA = Standardizer(
-    name="viola",
-    version="1.0.0",
-    robot="Franka Panda (VIOLA)",
-    cameras=Cameras(primary="observation/agentview_rgb", wrist="observation/eye_in_hand_rgb"),
-    action=eef_delta(
-        translation="action/world_vector",
-        rotation="action/rotation_delta",
-        gripper=Gripper("action/gripper_closedness_action", "clip_invert"),
-    ),
-    proprio="concat(observation/joint_states, observation/gripper_states)",
-    language=None,
-    sources=_sources("9 viola"),
-    notes="Language blanked as in Octo.",
-)
-
-BERKELEY_AUTOLAB_UR5 = Standardizer(
-    name="berkeley_autolab_ur5",
-    version="1.0.0",
-    robot="UR5",
-    cameras=Cameras(primary="observation/image", wrist="observation/hand_image"),
-    depth={"primary": "observation/image_with_depth"},
-    action=eef_delta(
-        translation="action/world_vector",
-        rotation="action/rotation_delta",
-        gripper=Gripper("action/gripper_closedness_action", "rel2abs"),
-    ),
-    proprio="observation/robot_state[6:14]",
-    language=OBS_LANGUAGE,
-    sources=_sources("10 berkeley_autolab_ur5"),
-)
-
-TOTO = Standardizer(
-    name="toto",
-    version="1.0.0",
-    robot="Franka Panda (TOTO benchmark)",
-    cameras=Cameras(primary="observation/image"),
-    action=eef_delta(
-        translation="action/world_vector",
-        rotation="action/rotation_delta",
-        gripper=Gripper("action/open_gripper", "bool_open"),
-    ),
-    proprio="observation/state",
-    language=None,
-    sources=_sources("11 toto"),
-    notes="Language blanked as in Octo.",
-)
 
 LANGUAGE_TABLE = Standardizer(
     name="language_table",
@@ -229,7 +25,7 @@ LANGUAGE_TABLE = Standardizer(
     ),
     proprio="observation/effector_translation",
     language="codepoints(observation/instruction)",
-    sources=_sources("12 language_table"),
+    sources=octo_sources("12 language_table"),
     notes="The instruction is stored as int32 unicode codepoints, cut at the first NUL.",
 )
 
@@ -245,7 +41,7 @@ STANFORD_HYDRA = Standardizer(
     ),
     proprio="concat(observation/state[0:3], observation/state[7:10], observation/state[-3:-2])",
     language=None,
-    sources=_sources("13 stanford_hydra_dataset_converted_externally_to_rlds"),
+    sources=octo_sources("13 stanford_hydra_dataset_converted_externally_to_rlds"),
     notes="Language blanked as in Octo.",
 )
 
@@ -261,7 +57,7 @@ AUSTIN_BUDS = Standardizer(
     ),
     proprio="observation/state[0:8]",
     language=None,
-    sources=_sources("14 austin_buds_dataset_converted_externally_to_rlds"),
+    sources=octo_sources("14 austin_buds_dataset_converted_externally_to_rlds"),
     notes="Language blanked as in Octo.",
 )
 
@@ -278,7 +74,7 @@ NYU_FRANKA_PLAY = Standardizer(
     ),
     proprio="observation/state[-6:]",
     language=None,
-    sources=_sources("15 nyu_franka_play_dataset_converted_externally_to_rlds"),
+    sources=octo_sources("15 nyu_franka_play_dataset_converted_externally_to_rlds"),
     notes="The 15-D raw action holds joint velocities first; the EEF delta is action[-8:-2]. Language blanked as in Octo.",
 )
 
@@ -294,7 +90,7 @@ FURNITURE_BENCH = Standardizer(
     ),
     proprio="concat(observation/state[0:7], observation/state[-1])",
     language="language_instruction",
-    sources=_sources("16 furniture_bench_dataset_converted_externally_to_rlds"),
+    sources=octo_sources("16 furniture_bench_dataset_converted_externally_to_rlds"),
     notes="Rotation is a quaternion (x, y, z, w) in the raw action, converted to euler like Octo (tensorflow_graphics).",
 )
 
@@ -308,7 +104,7 @@ UCSD_KITCHEN = Standardizer(
     ),
     proprio="observation/state[0:7]",
     language="language_instruction",
-    sources=_sources("17 ucsd_kitchen_dataset_converted_externally_to_rlds"),
+    sources=octo_sources("17 ucsd_kitchen_dataset_converted_externally_to_rlds"),
     notes="Octo drops the last raw action dim and keeps the gripper as stored (1 = open).",
 )
 
@@ -324,7 +120,7 @@ AUSTIN_SAILOR = Standardizer(
     ),
     proprio="observation/state",
     language=None,
-    sources=_sources("18 austin_sailor_dataset_converted_externally_to_rlds"),
+    sources=octo_sources("18 austin_sailor_dataset_converted_externally_to_rlds"),
     notes="Language blanked as in Octo.",
 )
 
@@ -340,7 +136,7 @@ AUSTIN_SIRIUS = Standardizer(
     ),
     proprio="observation/state",
     language=None,
-    sources=_sources("19 austin_sirius_dataset_converted_externally_to_rlds"),
+    sources=octo_sources("19 austin_sirius_dataset_converted_externally_to_rlds"),
     notes="Language blanked as in Octo.",
 )
 
@@ -357,7 +153,7 @@ BC_Z = Standardizer(
     ),
     proprio="concat(observation/present/xyz, observation/present/axis_angle, observation/present/sensed_close)",
     language=OBS_LANGUAGE,
-    sources=_sources("20 bc_z"),
+    sources=octo_sources("20 bc_z"),
     notes="The rotation is an axis-angle residual, used as the rotation delta as Octo does (close to euler for small angles).",
 )
 
@@ -371,7 +167,7 @@ DLR_EDAN = Standardizer(
     ),
     proprio="observation/state",
     language="language_instruction",
-    sources=_sources("21 dlr_edan_shared_control_converted_externally_to_rlds"),
+    sources=octo_sources("21 dlr_edan_shared_control_converted_externally_to_rlds"),
 )
 
 IAMLAB_CMU_PICKUP_INSERT = Standardizer(
@@ -386,7 +182,7 @@ IAMLAB_CMU_PICKUP_INSERT = Standardizer(
     ),
     proprio="concat(observation/state[0:7], observation/state[7:8])",
     language="language_instruction",
-    sources=_sources("22 iamlab_cmu_pickup_insert_converted_externally_to_rlds"),
+    sources=octo_sources("22 iamlab_cmu_pickup_insert_converted_externally_to_rlds"),
     notes="Rotation is a quaternion (x, y, z, w) in the raw action, converted to euler like Octo.",
 )
 
@@ -402,7 +198,7 @@ UTAUSTIN_MUTEX = Standardizer(
     ),
     proprio="observation/state[0:8]",
     language=None,
-    sources=_sources("23 utaustin_mutex"),
+    sources=octo_sources("23 utaustin_mutex"),
     notes="Language blanked as in Octo.",
 )
 
@@ -419,7 +215,7 @@ BERKELEY_FANUC = Standardizer(
     ),
     proprio="concat(observation/state[0:6], observation/state[6:7])",
     language="language_instruction",
-    sources=_sources("24 berkeley_fanuc_manipulation"),
+    sources=octo_sources("24 berkeley_fanuc_manipulation"),
 )
 
 CMU_STRETCH = Standardizer(
@@ -432,21 +228,11 @@ CMU_STRETCH = Standardizer(
     ),
     proprio="concat(observation/state[0:3], zeros(3), observation/state[-1])",
     language="language_instruction",
-    sources=_sources("25 cmu_stretch"),
+    sources=octo_sources("25 cmu_stretch"),
 )
 
 ALL = [
-    FRACTAL,
-    KUKA,
-    BRIDGE_DATASET,
-    TACO_PLAY,
-    JACO_PLAY,
-    BERKELEY_CABLE_ROUTING,
-    ROBOTURK,
-    NYU_DOOR_OPENING,
-    VIOLA,
-    BERKELEY_AUTOLAB_UR5,
-    TOTO,
+    *octo_rtx.ALL,
     LANGUAGE_TABLE,
     STANFORD_HYDRA,
     AUSTIN_BUDS,
