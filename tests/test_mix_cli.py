@@ -51,3 +51,39 @@ def test_build_errors(tmp_path):
         "windw=3",
     )
     assert out.returncode == 2 and "did you mean 'window'" in out.stderr
+
+
+def test_build_and_sample_print_json(mixed_data_dir, tmp_path):
+    manifest = tmp_path / "m.json"
+    out = oxe(
+        "mix",
+        "build",
+        "rtx",
+        "--data-dir",
+        mixed_data_dir,
+        "--out",
+        str(manifest),
+        "--set",
+        "shuffle_buffer=100",
+        "--set",
+        'image_sizes={"primary": 32, "wrist": 16}',
+        "--json",
+    )
+    assert out.returncode == 0, out.stderr
+    built = json.loads(out.stdout)
+    assert built["manifest"] == str(manifest)
+    assert {d["name"] for d in built["datasets"]} == {
+        "fractal20220817_data",
+        "bridge_dataset",
+        "taco_play",
+    }
+    assert "kuka" in {e["name"] for e in built["excluded"]}
+    assert abs(sum(d["weight"] for d in built["datasets"]) - 1.0) < 1e-9
+    out = oxe("mix", "sample", str(manifest), "--batches", "5", "--json")
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)  # nothing but JSON on stdout
+    assert report["batches"] == 5 and report["samples"] == 5 * 8
+    assert report["samples_per_s"] > 0 and report["peak_rss_mb"] > 0
+    names = {s["name"] for s in report["shares"]}
+    assert names == {d["name"] for d in built["datasets"]}
+    assert abs(sum(s["realized"] for s in report["shares"]) - 1.0) < 1e-9
