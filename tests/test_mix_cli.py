@@ -55,19 +55,10 @@ def test_build_errors(tmp_path):
 
 def test_build_and_sample_print_json(mixed_data_dir, tmp_path):
     manifest = tmp_path / "m.json"
+    settings = ("shuffle_buffer=100", 'image_sizes={"primary": 32, "wrist": 16}')
+    sets = [arg for item in settings for arg in ("--set", item)]
     out = oxe(
-        "mix",
-        "build",
-        "rtx",
-        "--data-dir",
-        mixed_data_dir,
-        "--out",
-        str(manifest),
-        "--set",
-        "shuffle_buffer=100",
-        "--set",
-        'image_sizes={"primary": 32, "wrist": 16}',
-        "--json",
+        "mix", "build", "rtx", "--data-dir", mixed_data_dir, "--out", str(manifest), *sets, "--json"
     )
     assert out.returncode == 0, out.stderr
     built = json.loads(out.stdout)
