@@ -11,23 +11,33 @@
 5. train an Octo policy on the CPU (octo-tiny when its steps fit the budget, else octo-mini) on
    the curated and the unaligned mixtures, two seeds each;
 6. evaluate on held-out episodes against a mean-action baseline; write DIR/report.md.
+
+Each step is one function taking the run's state (app/demo_state.py); training and evaluation
+live in app/demo_train.py, which loads JAX, so importing this module stays light.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
-import time
+from types import ModuleType
 from typing import Any
 
 import click
-import numpy as np
 
-from oxe_pipeline.app import demo_report
+from mixtures import load_mixture
+from mixtures.resolve import resolve
+from oxe_pipeline import convert, stats
+from oxe_pipeline.app import demo_report, inspection, plots
+from oxe_pipeline.app.demo_state import DEMO_DATASETS, DIRS, DemoRun, say
 from oxe_pipeline.core import paths
+from oxe_pipeline.stream import manifest
+from oxe_pipeline.stream.report import sample_stream
+from oxe_pipeline.synth import samples
+from standardizers import registry
 
-DEMO_DATASETS = ("bridge_dataset", "fractal20220817_data", "taco_play")
+__all__ = ["DEMO_DATASETS", "MIXTURE", "run_demo"]
+
 MIXTURE = """name = "demo"
 description = "Three OXE datasets with different conventions, size-balanced (Octo's recipe)."
 balance = true
@@ -45,10 +55,6 @@ diverse = true
 """
 
 
-def _say(step: str) -> None:
-    click.secho(f"\n== {step}", bold=True)
-
-
 def run_demo(
     out_dir: str,
     *,
@@ -62,354 +68,146 @@ def run_demo(
     batch_size: int = 16,
 ) -> dict[str, Any]:
     """Run the demo into ``out_dir`` within about ``minutes``; returns the report's numbers."""
-    from oxe_pipeline import convert, stats
-    from oxe_pipeline.stream import manifest
-    from oxe_pipeline.synth import samples
-    from standardizers import registry
+    run = DemoRun(
+        out_dir, minutes, model, steps, episodes, eval_episodes, seeds, image_size, batch_size
+    )
+    for key in DIRS:
+        os.makedirs(run.dir(key), exist_ok=True)
+    generate(run)
+    convert_datasets(run)
+    inspect(run)
+    mix(run)
+    _octo().train_policies(run)
+    _octo().evaluate(run)
+    return report(run)
 
-    t_start = time.time()
-    deadline = t_start + minutes * 60
-    os.makedirs(out_dir, exist_ok=True)
-    d = {
-        k: os.path.join(out_dir, k)
-        for k in ("raw", "raw_eval", "std", "std_unaligned", "std_eval", "runs", "plots")
-    }
-    for path in d.values():
-        os.makedirs(path, exist_ok=True)
-    results: dict[str, Any] = {"datasets": list(DEMO_DATASETS), "timings": {}}
 
-    _say(f"1/6 generate raw samples in the real schemas of {', '.join(DEMO_DATASETS)}")
-    raw = {}
+def _octo() -> ModuleType:
+    """The training half of the demo (app/demo_train.py), imported when it is reached."""
+    from oxe_pipeline.app import demo_train  # lazily: it loads JAX (octo_train.model)
+
+    return demo_train
+
+
+def generate(run: DemoRun) -> None:
+    """1/6: raw training and held-out episodes in each dataset's own schema."""
+    say(f"1/6 generate raw samples in the real schemas of {', '.join(DEMO_DATASETS)}")
     for name in DEMO_DATASETS:
-        raw[name] = samples.generate_dataset(
-            name, d["raw"], episodes={"train": episodes}, seed=0, length=(18, 26)
+        run.raw[name] = samples.generate_dataset(
+            name, run.dir("raw"), episodes={"train": run.episodes}, seed=0, length=(18, 26)
         )
         samples.generate_dataset(
-            name, d["raw_eval"], episodes={"train": eval_episodes}, seed=1000, length=(18, 26)
+            name,
+            run.dir("raw_eval"),
+            episodes={"train": run.eval_episodes},
+            seed=1000,
+            length=(18, 26),
         )
-        click.echo(f"  {raw[name]}")
-    results["timings"]["generate"] = time.time() - t_start
+        click.echo(f"  {run.raw[name]}")
+    run.lap("generate")
 
-    _say("2/6 convert to the standard schema (Beam), aligned and (for comparison) unaligned")
-    size = (image_size, image_size)
-    wrist = (image_size // 2, image_size // 2)
+
+def convert_datasets(run: DemoRun) -> None:
+    """2/6: the standard schema, aligned and unaligned, the held-out episodes, the real sample."""
+    say("2/6 convert to the standard schema (Beam), aligned and (for comparison) unaligned")
+    size, wrist = run.size, run.wrist
     opts = convert.ConvertOptions(image_size=size, wrist_size=wrist, overwrite=True)
+    unaligned = convert.ConvertOptions(
+        image_size=size, wrist_size=wrist, overwrite=True, align_gripper=False, progress=False
+    )
+    quiet = convert.ConvertOptions(
+        image_size=size, wrist_size=wrist, overwrite=True, progress=False
+    )
     for name in DEMO_DATASETS:
         std = registry.get(name)
-        convert.convert(std, raw[name], d["std"], opts)
-        convert.convert(
-            std,
-            raw[name],
-            d["std_unaligned"],
-            convert.ConvertOptions(
-                image_size=size,
-                wrist_size=wrist,
-                overwrite=True,
-                align_gripper=False,
-                progress=False,
-            ),
-        )
-        convert.convert(
-            std,
-            _dataset(d["raw_eval"], name),
-            d["std_eval"],
-            convert.ConvertOptions(
-                image_size=size, wrist_size=wrist, overwrite=True, progress=False
-            ),
-        )
-    real = paths.real_bridge_sample()
-    if real:
+        convert.convert(std, run.raw[name], run.dir("std"), opts)
+        convert.convert(std, run.raw[name], run.dir("std_unaligned"), unaligned)
+        convert.convert(std, run.dataset("raw_eval", name), run.dir("std_eval"), quiet)
+    run.real = paths.real_bridge_sample()
+    if run.real:
         r = convert.convert(
-            registry.get("bridge_dataset"), real, os.path.join(out_dir, "std_real_bridge"), opts
+            registry.get("bridge_dataset"), run.real, run.dir("std_real_bridge"), opts
         )
-        results["real_bridge"] = r.path
+        run.results["real_bridge"] = r.path
         click.echo(f"  real Bridge sample: {r.path}")
-    results["timings"]["convert"] = time.time() - t_start
+    run.lap("convert")
 
-    _say("3/6 inspect: statistics and the mixture's sampling shares")
-    from mixtures import load_mixture
-    from mixtures.resolve import resolve
-    from oxe_pipeline.app import inspection, plots
 
-    mix_file = os.path.join(out_dir, "demo_mixture.toml")
-    with open(mix_file, "w") as f:
+def inspect(run: DemoRun) -> None:
+    """3/6: statistics of each dataset, the mixture's shares, actions before and after."""
+    say("3/6 inspect: statistics and the mixture's sampling shares")
+    run.mix_file = os.path.join(run.out_dir, "demo_mixture.toml")
+    with open(run.mix_file, "w") as f:
         f.write(MIXTURE)
-    dataset_stats = {}
     for name in DEMO_DATASETS:
-        path = _dataset(d["std"], name)
+        path = run.dataset("std", name)
         st, _ = stats.load_statistics(path)
-        dataset_stats[name] = st
+        run.dataset_stats[name] = st
         click.echo(f"  {name}:{inspection.dataset_report(path, st, True).splitlines()[1]}")
-    res = resolve(load_mixture(mix_file), d["std"])
+    res = resolve(load_mixture(run.mix_file), run.dir("std"))
     click.echo(inspection.mixture_report(res))
     plots.plot_mixture_shares(
         res.as_json()["datasets"],
-        os.path.join(d["plots"], "mixture_shares.png"),
+        run.plot("mixture_shares.png"),
         title="demo mixture: sampling shares",
     )
     demo_report.plot_before_after(
         {
             n: (
-                demo_report.raw_action_columns(raw[n], registry.get(n)),
-                demo_report.standardized_actions(_dataset(d["std"], n)),
+                demo_report.raw_action_columns(run.raw[n], registry.get(n)),
+                demo_report.standardized_actions(run.dataset("std", n)),
             )
             for n in DEMO_DATASETS
         },
-        os.path.join(d["plots"], "actions_before_after.png"),
+        run.plot("actions_before_after.png"),
     )
-    real_stats = None
-    if real:
-        real_stats, _ = stats.load_statistics(results["real_bridge"])
+    if run.real:
+        run.real_stats, _ = stats.load_statistics(run.results["real_bridge"])
         plots.plot_dataset_statistics(
-            real_stats,
-            os.path.join(d["plots"], "real_bridge_statistics.png"),
+            run.real_stats,
+            run.plot("real_bridge_statistics.png"),
             title="real BridgeData V2 sample, standardized",
         )
 
-    _say("4/6 build the weighted mixture's manifest (curated, and unaligned for comparison)")
+
+def mix(run: DemoRun) -> None:
+    """4/6: the curated and unaligned manifests, and a sample of the curated stream."""
+    say("4/6 build the weighted mixture's manifest (curated, and unaligned for comparison)")
     stream = {
-        "image_sizes": {"primary": list(size), "wrist": list(wrist)},
+        "image_sizes": {"primary": list(run.size), "wrist": list(run.wrist)},
         "shuffle_buffer": 2000,
-        "batch_size": batch_size,
+        "batch_size": run.batch_size,
     }
-    manifests = {}
-    for kind, data_dir in (("curated", d["std"]), ("unaligned", d["std_unaligned"])):
-        m = manifest.build_manifest(mix_file, data_dir, stream)
-        manifests[kind] = os.path.join(out_dir, f"manifest_{kind}.json")
-        manifest.write_manifest(m, manifests[kind])
+    for kind, data_dir in (("curated", run.dir("std")), ("unaligned", run.dir("std_unaligned"))):
+        m = manifest.build_manifest(run.mix_file, data_dir, stream)
+        run.manifests[kind] = os.path.join(run.out_dir, f"manifest_{kind}.json")
+        manifest.write_manifest(m, run.manifests[kind])
         click.echo(
-            f"  {manifests[kind]}: "
+            f"  {run.manifests[kind]}: "
             + ", ".join(f"{x['name']} {x['weight']:.0%}" for x in m["datasets"])
         )
-    from oxe_pipeline.stream.report import sample_stream
-
-    report = sample_stream(
-        manifests["curated"], batches=30, grid=os.path.join(d["plots"], "samples.png")
-    )
-    results["stream"] = {
-        "samples_per_s": report["samples_per_s"],
-        "peak_rss_mb": report["peak_rss_mb"],
-        "shares": report["shares"],
+    sampled = sample_stream(run.manifests["curated"], batches=30, grid=run.plot("samples.png"))
+    run.results["stream"] = {
+        "samples_per_s": sampled["samples_per_s"],
+        "peak_rss_mb": sampled["peak_rss_mb"],
+        "shares": sampled["shares"],
     }
-    results["timings"]["inspect_mix"] = time.time() - t_start
+    run.lap("inspect_mix")
 
-    _say(
-        f"5/6 train on the CPU: curated and unaligned mixtures, seeds {', '.join(map(str, seeds))}"
-    )
-    from octo_train.config import TrainConfig
-    from octo_train.metrics import read_metrics
-    from octo_train.train import train
 
-    runs = [(kind, seed) for seed in seeds for kind in ("curated", "unaligned")]
-    overrides = {"diffusion_samples": DIFFUSION_SAMPLES}
-    reserve = 60 + 25 * len(runs)  # evaluation and the report
-    model, steps, why = _choose_model(
-        model,
-        steps,
-        manifests["curated"],
-        batch_size,
-        overrides,
-        len(runs),
-        deadline - time.time() - reserve,
-    )
-    results["choice"] = {
-        "model": model,
-        "image_size": list(size),
-        "wrist_size": list(wrist),
-        "batch_size": batch_size,
-        "steps": steps,
-        "runs": len(runs),
-        "why": why,
-    }
-    click.echo(
-        f"  chosen: {model}, primary {size[0]}x{size[1]}, wrist {wrist[0]}x{wrist[1]}, batch {batch_size}, {steps} steps per run"
-    )
-    click.echo(f"  why: {why}")
-    run_dirs = {}
-    for kind, seed in runs:
-        run_dir = os.path.join(d["runs"], f"{kind}_seed{seed}")
-        shutil.rmtree(run_dir, ignore_errors=True)
-        cfg = TrainConfig(
-            steps=steps,
-            batch_size=batch_size,
-            learning_rate=1e-3,
-            warmup_steps=max(10, steps // 10),
-            eval_every=max(10, steps // 5),
-            eval_batches=2,
-            checkpoint_every=steps,
-            log_every=max(1, steps // 50),
-            seed=seed,
-        )
-        stream_overrides = {"seed": seed}
-        r = train(
-            manifests[kind],
-            run_dir,
-            model=model,
-            model_overrides=overrides,
-            train_cfg=cfg,
-            stream_overrides=stream_overrides,
-        )
-        run_dirs[(kind, seed)] = run_dir
-        click.echo(
-            f"  {kind} seed {seed}: loss {r.first_loss:.3f} -> {r.last_loss:.3f}, validation {r.val_loss}"
-        )
-    demo_report.plot_losses(
-        {f"{k} seed {s}": read_metrics(p) for (k, s), p in run_dirs.items()},
-        os.path.join(d["plots"], "loss_curves.png"),
-    )
-    results["timings"]["train"] = time.time() - t_start
-
-    _say("6/6 evaluate on held-out episodes")
-    from octo_train.evaluate import evaluate_mean_baseline, evaluate_policy
-    from octo_train.model import ModelSpec
-    from octo_train.policy import OctoPolicy
-
-    first = OctoPolicy.load(run_dirs[runs[0]])
-    spec: ModelSpec = first.spec
-    from octo_train.evaluate import episodes_as_samples
-
-    eval_samples = {n: episodes_as_samples(_dataset(d["std_eval"], n), spec) for n in DEMO_DATASETS}
-    std = {n: np.asarray(dataset_stats[n]["action"]["std"]) for n in DEMO_DATASETS}
-    mean = {n: np.asarray(dataset_stats[n]["action"]["mean"]) for n in DEMO_DATASETS}
-    scores: dict[str, list] = {"curated": [], "unaligned": []}
-    for (kind, seed), run_dir in run_dirs.items():
-        policy = first if (kind, seed) == runs[0] else OctoPolicy.load(run_dir)
-        scores[kind].append(evaluate_policy(policy, eval_samples, std, seed=seed))
-    baseline = evaluate_mean_baseline(eval_samples, mean, std)
-    results["evaluation"] = {
-        "curated": scores["curated"],
-        "unaligned": scores["unaligned"],
-        "mean_action": baseline,
-    }
-    results["summary"] = _summary(scores, baseline)
-    demo_report.plot_eval(results["summary"], os.path.join(d["plots"], "evaluation.png"))
-    results["timings"]["total"] = time.time() - t_start
-    results["statistics"] = {n: _small_stats(s) for n, s in dataset_stats.items()}
-    if real_stats:
-        results["statistics"]["real bridge_dataset"] = _small_stats(real_stats)
-    with open(os.path.join(out_dir, "results.json"), "w") as f:
+def report(run: DemoRun) -> dict[str, Any]:
+    """DIR/results.json and DIR/report.md, the summary table; returns the results."""
+    results = run.results
+    run.lap("total")
+    results["statistics"] = {n: _small_stats(s) for n, s in run.dataset_stats.items()}
+    if run.real_stats:
+        results["statistics"]["real bridge_dataset"] = _small_stats(run.real_stats)
+    with open(os.path.join(run.out_dir, "results.json"), "w") as f:
         json.dump(results, f, indent=2, default=float)
-    report = demo_report.write_report(out_dir, results)
+    path = demo_report.write_report(run.out_dir, results)
     _print_summary(results["summary"])
-    click.secho(f"\ndone in {results['timings']['total'] / 60:.1f} min: {report}", fg="green")
+    click.secho(f"\ndone in {results['timings']['total'] / 60:.1f} min: {path}", fg="green")
     return results
-
-
-# Steps a model needs on this scene to read the images (measured here at batch 16 with 16 noise
-# draws per sample: octo-mini ~90% gripper accuracy after 1000 steps, octo-tiny ~97% after 1200).
-def _dataset(data_dir: str, name: str) -> str:
-    """DATA_DIR/NAME/VERSION of a dataset the demo wrote (its newest version)."""
-    from mixtures.resolve import find_in_data_dir
-
-    return find_in_data_dir(data_dir, name)
-
-
-STEPS_NEEDED = {"octo-tiny": 1200, "octo-mini": 1000, "dummy": 1000}
-DIFFUSION_SAMPLES = 16
-
-
-def _choose_model(
-    model, steps, manifest_path, batch, overrides, runs, budget_s
-) -> tuple[str, int, str]:
-    """(model, steps per run, the reason) for the training budget: octo-tiny when the steps it
-    needs fit, else octo-mini, whose steps are then fitted to the budget."""
-    if model != "auto" and steps is not None:
-        return model, steps, "given on the command line"
-    candidates = [model] if model != "auto" else ["octo-tiny", "octo-mini"]
-    notes = []
-    for name in candidates:
-        per_step = _time_a_step(manifest_path, name, batch, overrides)
-        fit = int(max(budget_s, 60) / runs / per_step)
-        need = STEPS_NEEDED.get(name, 1000)
-        notes.append(
-            f"{name} takes {per_step:.2f} s per step here, so {fit} steps per run fit and it needs about {need}"
-        )
-        if fit >= need or name == candidates[-1]:
-            chosen = steps or max(20, min(fit, need + need // 4))
-            return name, chosen, "; ".join(notes) + f": {name}, {chosen} steps"
-    raise AssertionError("unreachable")
-
-
-def _time_a_step(
-    manifest_path: str, model: str, batch_size: int, overrides: dict | None = None
-) -> float:
-    """Seconds per training step of this model on this machine (compiles once; the persistent
-    compilation cache makes the real runs reuse it)."""
-    import jax
-
-    from octo_train import train as T
-    from octo_train.config import TrainConfig, model_config
-    from octo_train.text import text_encoder
-    from oxe_pipeline.stream import Stream
-    from oxe_pipeline.stream.manifest import load_manifest
-
-    m = load_manifest(manifest_path)
-    enc = text_encoder("use")
-    spec = T.spec_from_manifest(m, enc.dim)
-    learner = T.Learner(
-        model_config(model, **(overrides or {})), spec, TrainConfig(batch_size=batch_size)
-    )
-    params, opt = learner.init()
-    with Stream(m, batch_size=batch_size) as s:
-        batches = [T.prepare(next(s), spec, enc) for _ in range(4)]
-    params, opt, met = learner.train_step(params, opt, 0, *batches[0])
-    jax.block_until_ready(met)
-    t0 = time.perf_counter()
-    for i, b in enumerate(batches[1:]):
-        params, opt, met = learner.train_step(params, opt, i + 1, *b)
-    jax.block_until_ready(met)
-    return (time.perf_counter() - t0) / 3 * 1.1  # + the stream and logging
-
-
-def _summary(scores: dict[str, list], baseline: dict) -> dict[str, Any]:
-    out = {}
-    for kind, runs in scores.items():
-        for metric in ("action_mse", "gripper_accuracy"):
-            values = [r[metric] for r in runs]
-            out.setdefault(kind, {})[metric] = {
-                "mean": float(np.mean(values)),
-                "spread": float(np.max(values) - np.min(values)),
-                "values": values,
-            }
-        out[kind]["datasets"] = {
-            n: {
-                m: float(np.mean([r["datasets"][n][m] for r in runs]))
-                for m in ("action_mse", "gripper_accuracy")
-            }
-            for n in runs[0]["datasets"]
-        }
-    out["mean_action"] = {
-        "action_mse": {
-            "mean": baseline["action_mse"],
-            "spread": 0.0,
-            "values": [baseline["action_mse"]],
-        },
-        "gripper_accuracy": {
-            "mean": baseline["gripper_accuracy"],
-            "spread": 0.0,
-            "values": [baseline["gripper_accuracy"]],
-        },
-        "datasets": {
-            n: {m: v[m] for m in ("action_mse", "gripper_accuracy")}
-            for n, v in baseline["datasets"].items()
-        },
-    }
-    c, u, b = out["curated"], out["unaligned"], out["mean_action"]
-    spread_mse = max(c["action_mse"]["spread"], u["action_mse"]["spread"])
-    spread_acc = max(c["gripper_accuracy"]["spread"], u["gripper_accuracy"]["spread"])
-    out["verdict"] = {
-        "beats_mean_action_on_error": c["action_mse"]["mean"] + spread_mse
-        < b["action_mse"]["mean"],
-        "beats_unaligned_on_gripper": c["gripper_accuracy"]["mean"] - spread_acc
-        > u["gripper_accuracy"]["mean"],
-        "beats_mean_action_on_gripper": c["gripper_accuracy"]["mean"] - spread_acc
-        > b["gripper_accuracy"]["mean"],
-        # alignment only touches the gripper, so the two trained runs should move alike
-        "motion_error_vs_unaligned": c["action_mse"]["mean"] - u["action_mse"]["mean"],
-        "motion_error_within_spread": abs(c["action_mse"]["mean"] - u["action_mse"]["mean"])
-        <= c["action_mse"]["spread"] + u["action_mse"]["spread"],
-    }
-    return out
 
 
 def _small_stats(st: dict) -> dict:
