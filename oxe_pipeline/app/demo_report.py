@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from oxe_pipeline.app.plots import ACTION_LABELS, _plt, _save
+from oxe_pipeline.app.plots import ACTION_LABELS
+from oxe_pipeline.core import figures
 from oxe_pipeline.io import rlds
 from standardizers import expr
 
@@ -46,7 +47,7 @@ def standardized_actions(path: str, limit: int = 40) -> np.ndarray:
 def plot_before_after(data: dict[str, tuple[dict, np.ndarray]], path: str) -> None:
     """Per dataset (rows): raw action components as stored, the standardized 7-D action, and
     the gripper before and after its rule."""
-    plt = _plt()
+    plt = figures.pyplot()
     fig, axes = plt.subplots(len(data), 3, figsize=(15, 3.2 * len(data)), squeeze=False)
     for row, (name, (raw, std)) in enumerate(data.items()):
         labels = [k for k in raw if k != "raw gripper"]
@@ -67,12 +68,12 @@ def plot_before_after(data: dict[str, tuple[dict, np.ndarray]], path: str) -> No
         for a in axes[row]:
             a.tick_params(labelsize=7)
     fig.tight_layout()
-    _save(fig, path)
+    figures.save_figure(fig, path)
 
 
 def plot_losses(metrics: dict[str, list], path: str) -> None:
     """Training and validation loss per run (label -> metrics rows), log scale."""
-    plt = _plt()
+    plt = figures.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     for label, rows in metrics.items():
         axes[0].plot([r["step"] for r in rows], [r["loss"] for r in rows], label=label, alpha=0.8)
@@ -88,12 +89,12 @@ def plot_losses(metrics: dict[str, list], path: str) -> None:
         ax.set_yscale("log")
         ax.legend(fontsize=8)
     fig.tight_layout()
-    _save(fig, path)
+    figures.save_figure(fig, path)
 
 
 def plot_eval(s: dict, path: str) -> None:
     """Bars of action error and gripper accuracy per policy, +- half the seeds' spread."""
-    plt = _plt()
+    plt = figures.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     labels = ["curated", "unaligned", "mean_action"]
     names = ["curated", "unaligned\ngripper", "mean\naction"]
@@ -108,7 +109,7 @@ def plot_eval(s: dict, path: str) -> None:
         ax.bar(names, means, yerr=errs, capsize=6, color=["tab:green", "tab:orange", "tab:gray"])
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    _save(fig, path)
+    figures.save_figure(fig, path)
 
 
 def write_report(out_dir: str, r: dict[str, Any]) -> str:

@@ -8,11 +8,6 @@ import numpy as np
 
 from oxe_pipeline.core import figures
 
-# the demo report's names for these two (app/demo_report.py)
-_plt = figures.pyplot
-_save = figures.save_figure
-
-
 ACTION_LABELS = ["dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"]
 
 
