@@ -6,15 +6,13 @@ way its source does, so reports and outputs point back to it.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from oxe_pipeline.convert.options import ConvertOptions
 from oxe_pipeline.core import schema
 from oxe_pipeline.core.errors import EpisodeError
 from oxe_pipeline.io import image_codec, rlds
 from standardizers.spec import Standardizer
-
-if TYPE_CHECKING:
-    from oxe_pipeline.convert import ConvertOptions
 
 
 def source_episode_id(metadata: dict[str, Any], split: str, index: int) -> str:
@@ -69,6 +67,7 @@ class EpisodeConverter:
         self._features = None
 
     def setup(self) -> None:
+        """Build the source parser and the standard features (once per worker)."""
         if self._parser is None:
             source = rlds.open_source(self.source_path)
             self._parser = rlds.EpisodeParser(source.features)
@@ -96,38 +95,22 @@ class EpisodeConverter:
             include_secondary=self.options.include_secondary,
         )
         steps: dict[str, Any] = {
-            "action": std["action"],
-            "language_instruction": std["language"],
+            schema.ACTION_KEY: std["action"],
+            schema.LANGUAGE_KEY: std["language"],
             "is_first": std["is_first"],
             "is_last": std["is_last"],
             "is_terminal": std["is_terminal"],
             "reward": std["reward"],
             "discount": std["discount"],
         }
-        n = len(std["action"])
-        observation = {"proprio": std["proprio"]}
-        metadata = {}
+        observation: dict[str, Any] = {"proprio": std["proprio"]}
+        metadata: dict[str, Any] = {}
         for role in self.layout.cameras:
-            size = self.layout.image_sizes[role]
             frames = std["images"].get(role)
-            key = schema.image_key(role)
             metadata[schema.image_flag_key(role)] = frames is not None
-            if frames is None:
-                observation[key] = [image_codec.blank_jpeg(size)] * n
-                continue
-            out = []
-            for t, frame in enumerate(frames):
-                try:
-                    out.append(image_codec.standardize_frame(frame, size))
-                except image_codec.ImageDecodeError as exc:
-                    raise EpisodeError(
-                        f"image at step {t} does not decode: {exc}",
-                        dataset=self.std.name,
-                        split=split,
-                        episode=label,
-                        field=getattr(self.std.cameras, role),
-                    ) from None
-            observation[key] = out
+            observation[schema.image_key(role)] = self._camera_frames(
+                role, frames, len(std["action"]), split, label
+            )
         steps["observation"] = observation
         metadata.update(
             {
@@ -143,3 +126,23 @@ class EpisodeConverter:
         )
         example = {"steps": steps, "episode_metadata": metadata}
         return rlds.serialize_episode(self._features, example), std
+
+    def _camera_frames(self, role: str, frames: Any, n: int, split: str, label: str) -> list[bytes]:
+        """A camera's frames as JPEGs of the layout's size for that role (``n`` black frames
+        when the episode has none); a frame that does not decode raises EpisodeError."""
+        size = self.layout.image_sizes[role]
+        if frames is None:
+            return [image_codec.blank_jpeg(size)] * n
+        out = []
+        for t, frame in enumerate(frames):
+            try:
+                out.append(image_codec.standardize_frame(frame, size))
+            except image_codec.ImageDecodeError as exc:
+                raise EpisodeError(
+                    f"image at step {t} does not decode: {exc}",
+                    dataset=self.std.name,
+                    split=split,
+                    episode=label,
+                    field=getattr(self.std.cameras, role),
+                ) from None
+        return out

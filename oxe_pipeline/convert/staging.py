@@ -9,6 +9,11 @@ Layout next to the final ``DATA_DIR/NAME/VERSION``::
 A reader that lists ``DATA_DIR/NAME`` sees either nothing or a finished dataset: the hidden
 staging folder has no dataset_info.json until the last moment, and a dot name that no TFDS
 version matches.
+
+Working files in the staging folder, removed before it is published: ``plan.json`` (the run
+fingerprint the folder belongs to), ``failure.json`` (what a failed worker reports), and per
+unit ``SHARD.done.json``, ``SHARD.stats.pkl``, ``SHARD.progress`` (see ``convert.units``), plus
+``split-SPLIT.stats.pkl`` (a split's merged statistics).
 """
 
 from __future__ import annotations
@@ -22,7 +27,15 @@ import sys
 import time
 import uuid
 
+from oxe_pipeline.core import files
 from oxe_pipeline.core.errors import OutputError
+from oxe_pipeline.io.rlds import read_conversion
+
+PLAN_FILE = "plan.json"
+FAILURE_FILE = "failure.json"
+MARKER_SUFFIX = ".done.json"
+STATS_SUFFIX = ".stats.pkl"
+PROGRESS_SUFFIX = ".progress"
 
 
 class OutputLock:
@@ -124,12 +137,9 @@ def describe_existing(final: str) -> str:
     if not os.path.exists(info_path):
         return "a folder that is not a TFDS dataset"
     try:
-        with open(info_path) as f:
-            info = json.load(f)
+        info = files.read_json(info_path)
     except ValueError:
         return "a folder with an unreadable dataset_info.json"
-    from oxe_pipeline.io.rlds import read_conversion
-
     try:
         conv = read_conversion(final)
     except ValueError:
@@ -142,13 +152,43 @@ def describe_existing(final: str) -> str:
 
 def holds_conversion_of(final: str, name: str) -> bool:
     """True when ``final`` is an oxe-pipeline conversion of dataset ``name`` (safe to replace)."""
-    from oxe_pipeline.io.rlds import read_conversion
-
     info = os.path.join(final, "dataset_info.json")
     try:
         standardizer = read_conversion(final).get("standardizer")
-        with open(info) as f:
-            dataset = json.load(f).get("name")
+        dataset = files.read_json(info).get("name")
     except (OSError, ValueError):
         return False
     return standardizer == name and dataset == name
+
+
+def prepare(staging_dir: str, fingerprint: str) -> None:
+    """Make ``staging_dir`` ready for a run with ``fingerprint``: keep what a run with the same
+    fingerprint left (to resume), else start empty; drop a failure report and cut-off writes."""
+    plan_path = os.path.join(staging_dir, PLAN_FILE)
+    if os.path.isdir(staging_dir):
+        try:
+            previous = files.read_json(plan_path).get("fingerprint")
+        except (OSError, ValueError):
+            previous = None
+        if previous != fingerprint:
+            shutil.rmtree(staging_dir)  # left by a run with other settings: nothing to reuse
+    os.makedirs(staging_dir, exist_ok=True)
+    failure = os.path.join(staging_dir, FAILURE_FILE)
+    if os.path.exists(failure):
+        os.remove(failure)
+    for name in os.listdir(staging_dir):
+        if ".tmp-" in name:  # a write cut off by a killed run (we hold the lock: nobody else's)
+            os.remove(os.path.join(staging_dir, name))
+    files.write_json_atomically(plan_path, {"fingerprint": fingerprint})
+
+
+def remove_working_files(staging_dir: str) -> None:
+    """Remove the markers, progress counters, statistics pickles, plan and cut-off writes from a
+    finished ``staging_dir``, leaving only what is published."""
+    for name in os.listdir(staging_dir):
+        if (
+            name.endswith((MARKER_SUFFIX, PROGRESS_SUFFIX, STATS_SUFFIX))
+            or name == PLAN_FILE
+            or ".tmp-" in name
+        ):
+            os.remove(os.path.join(staging_dir, name))

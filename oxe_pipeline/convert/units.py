@@ -17,11 +17,15 @@ from typing import Any
 
 from oxe_pipeline import stats
 from oxe_pipeline.convert.episode import EpisodeConverter, EpisodeFiltered
+from oxe_pipeline.convert.staging import (
+    FAILURE_FILE,
+    MARKER_SUFFIX,
+    PROGRESS_SUFFIX,
+    STATS_SUFFIX,
+)
 from oxe_pipeline.core import files
 from oxe_pipeline.core.errors import EpisodeError, OutputError
 from oxe_pipeline.io import rlds, tfrecord
-
-FAILURE_FILE = "failure.json"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,10 +41,12 @@ class WorkUnit:
     out_count: int
 
     def shard_name(self, dataset: str) -> str:
+        """The file name of this unit's output shard for ``dataset``."""
         return rlds.shard_filename(dataset, self.split, self.out_index, self.out_count)
 
     @property
     def num_episodes(self) -> int:
+        """How many source episodes the unit reads."""
         return self.stop - self.start
 
 
@@ -70,14 +76,21 @@ def plan_units(
 
 
 def _stats_path(staging_dir: str, shard_name: str) -> str:
-    return os.path.join(staging_dir, f"{shard_name}.stats.pkl")
+    return os.path.join(staging_dir, f"{shard_name}{STATS_SUFFIX}")
+
+
+def split_stats_path(staging_dir: str, split: str) -> str:
+    """Where a split's merged statistics accumulator is kept in the staging folder."""
+    return os.path.join(staging_dir, f"split-{split}{STATS_SUFFIX}")
 
 
 def save_accumulator(path: str, acc: stats.StatsAccumulator) -> None:
+    """Pickle a statistics accumulator to ``path`` atomically."""
     files.write_bytes_atomically(path, pickle.dumps(acc, protocol=pickle.HIGHEST_PROTOCOL))
 
 
 def load_accumulator(path: str) -> stats.StatsAccumulator:
+    """The statistics accumulator pickled at ``path``."""
     with open(path, "rb") as f:
         return pickle.load(f)
 
@@ -90,11 +103,11 @@ def unit_statistics(
 
 
 def _marker_path(staging_dir: str, shard_name: str) -> str:
-    return os.path.join(staging_dir, f"{shard_name}.done.json")
+    return os.path.join(staging_dir, f"{shard_name}{MARKER_SUFFIX}")
 
 
 def _progress_path(staging_dir: str, shard_name: str) -> str:
-    return os.path.join(staging_dir, f"{shard_name}.progress")
+    return os.path.join(staging_dir, f"{shard_name}{PROGRESS_SUFFIX}")
 
 
 def convert_unit(
@@ -108,90 +121,123 @@ def convert_unit(
     done = load_marker(staging_dir, shard_name, fingerprint)
     if done is not None:
         return done
-    skipped: list[dict] = []
-    filtered: list[dict] = []
-    warnings: list[dict] = []
-    records: list[bytes] = []
-    steps = 0
-    acc = stats.StatsAccumulator(action_encoding=converter.std.action.encoding)
     progress = _progress_path(staging_dir, shard_name)
-    skip = converter.options.on_bad_episode == "skip"
-    name = converter.std.name
     try:
-        for offset, record in enumerate(_records_with_location(converter, unit, skip)):
-            index = unit.split_offset + unit.start + offset
-            try:
-                if isinstance(record, EpisodeError):
-                    raise record
-                serialized, std = converter.convert(record, unit.split, index)
-                records.append(serialized)
-                steps += len(std["action"])
-                if len(std["action"]) == 1:
-                    warnings.append(
-                        {
-                            "dataset": name,
-                            "split": unit.split,
-                            "episode": str(index),
-                            "reason": "single-step episode (kept: no history, no future goal)",
-                        }
-                    )
-                acc.add_episode(
-                    std["action"],
-                    std["proprio"],
-                    std["language"],
-                    std["images"].get("primary") is not None,
-                    std["images"].get("wrist") is not None,
-                )
-            except EpisodeFiltered as exc:
-                filtered.append(exc.where["episode"])
-                acc.num_filtered += 1
-            except EpisodeError as exc:
-                if not skip:
-                    raise
-                skipped.append(exc.as_record())
-                acc.num_skipped += 1
-            _write_text(progress, str(offset + 1))
+        tally = _convert_episodes(converter, unit, progress)
     except EpisodeError as exc:
         files.write_json_atomically(os.path.join(staging_dir, FAILURE_FILE), exc.as_record())
         raise
-    try:
-        path = os.path.join(staging_dir, shard_name)
-        num_bytes = rlds.write_records_atomically(path, records)
-        save_accumulator(_stats_path(staging_dir, shard_name), acc.compact())
-    except OSError as exc:
-        reason = (
-            "no space left on device"
-            if exc.errno in (errno.ENOSPC, errno.EDQUOT)
-            else f"cannot write: {exc.strerror or exc}"
-        )
-        failure = {
-            "dataset": name,
-            "split": unit.split,
-            "episode": f"{unit.split_offset + unit.start}-{unit.split_offset + unit.stop - 1}",
-            "field": None,
-            "reason": f"{reason} while writing shard {shard_name} (split '{unit.split}', episodes {unit.split_offset + unit.start}-{unit.split_offset + unit.stop - 1}, field 'record') in {staging_dir}; free space and rerun the same command (finished shards are kept)",
-            "kind": "output",
-        }
-        _try_write_failure(staging_dir, failure)
-        raise OutputError(failure["reason"]) from None
+    path = os.path.join(staging_dir, shard_name)
+    num_bytes = _write_shard(converter.std.name, unit, staging_dir, shard_name, tally)
     marker = {
         "fingerprint": fingerprint,
         "shard": shard_name,
         "split": unit.split,
         "out_index": unit.out_index,
-        "num_examples": len(records),
-        "num_steps": steps,
+        "num_examples": len(tally.records),
+        "num_steps": tally.steps,
         "num_bytes": num_bytes,
         "sha256": files.file_sha256(path),
         "episodes_read": unit.num_episodes,
-        "skipped": skipped,
-        "filtered": filtered,
-        "warnings": warnings,
+        "skipped": tally.skipped,
+        "filtered": tally.filtered,
+        "warnings": tally.warnings,
     }
     files.write_json_atomically(_marker_path(staging_dir, shard_name), marker)
     if os.path.exists(progress):
         os.remove(progress)
     return marker
+
+
+@dataclasses.dataclass
+class _UnitTally:
+    """What a unit's episodes turned into, before anything is written: the serialized records,
+    their step count and statistics, and the skipped, filtered and warned-about episodes."""
+
+    acc: stats.StatsAccumulator
+    records: list[bytes] = dataclasses.field(default_factory=list)
+    steps: int = 0
+    skipped: list[dict] = dataclasses.field(default_factory=list)
+    filtered: list[str] = dataclasses.field(default_factory=list)
+    warnings: list[dict] = dataclasses.field(default_factory=list)
+
+    def add(self, serialized: bytes, std: dict[str, Any], where: dict[str, str]) -> None:
+        """Count one converted episode (``where``: its dataset, split and episode)."""
+        self.records.append(serialized)
+        self.steps += len(std["action"])
+        if len(std["action"]) == 1:
+            reason = "single-step episode (kept: no history, no future goal)"
+            self.warnings.append({**where, "reason": reason})
+        self.acc.add_episode(
+            std["action"],
+            std["proprio"],
+            std["language"],
+            std["images"].get("primary") is not None,
+            std["images"].get("wrist") is not None,
+        )
+
+
+def _convert_episodes(converter: EpisodeConverter, unit: WorkUnit, progress: str) -> _UnitTally:
+    """Convert every episode of ``unit`` in order, counting episodes done in ``progress``.
+
+    A filtered episode is listed; a bad one is listed with ``on_bad_episode="skip"``, else its
+    EpisodeError is raised."""
+    tally = _UnitTally(stats.StatsAccumulator(action_encoding=converter.std.action.encoding))
+    skip = converter.options.on_bad_episode == "skip"
+    for offset, record in enumerate(_records_with_location(converter, unit, skip)):
+        index = unit.split_offset + unit.start + offset
+        try:
+            if isinstance(record, EpisodeError):
+                raise record
+            serialized, std = converter.convert(record, unit.split, index)
+            where = {"dataset": converter.std.name, "split": unit.split, "episode": str(index)}
+            tally.add(serialized, std, where)
+        except EpisodeFiltered as exc:
+            tally.filtered.append(exc.where["episode"])
+            tally.acc.num_filtered += 1
+        except EpisodeError as exc:
+            if not skip:
+                raise
+            tally.skipped.append(exc.as_record())
+            tally.acc.num_skipped += 1
+        _write_text(progress, str(offset + 1))
+    return tally
+
+
+def _write_shard(
+    dataset: str, unit: WorkUnit, staging_dir: str, shard_name: str, tally: _UnitTally
+) -> int:
+    """Write the unit's shard and statistics into ``staging_dir``; out: the shard's size in bytes.
+
+    A failed write (a full disk) is reported in the failure file and raised as OutputError."""
+    try:
+        path = os.path.join(staging_dir, shard_name)
+        num_bytes = rlds.write_records_atomically(path, tally.records)
+        save_accumulator(_stats_path(staging_dir, shard_name), tally.acc.compact())
+    except OSError as exc:
+        failure = _output_failure(exc, dataset, unit, staging_dir, shard_name)
+        _try_write_failure(staging_dir, failure)
+        raise OutputError(failure["reason"]) from None
+    return num_bytes
+
+
+def _output_failure(
+    exc: OSError, dataset: str, unit: WorkUnit, staging_dir: str, shard_name: str
+) -> dict[str, Any]:
+    reason = (
+        "no space left on device"
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT)
+        else f"cannot write: {exc.strerror or exc}"
+    )
+    episodes = f"{unit.split_offset + unit.start}-{unit.split_offset + unit.stop - 1}"
+    return {
+        "dataset": dataset,
+        "split": unit.split,
+        "episode": episodes,
+        "field": None,
+        "reason": f"{reason} while writing shard {shard_name} (split '{unit.split}', episodes {episodes}, field 'record') in {staging_dir}; free space and rerun the same command (finished shards are kept)",
+        "kind": "output",
+    }
 
 
 def _records_with_location(converter: EpisodeConverter, unit: WorkUnit, skip: bool):
