@@ -13,7 +13,7 @@ PEAK_FLOPS = {"H100": 494e12, "H200": 494e12, "A100": 156e12}
 
 
 def _inputs(spec, batch, rng):
-    from octo_train.train import dummy_inputs
+    from octo_train.learner import dummy_inputs
 
     inputs = dummy_inputs(spec, batch)
     for k, v in inputs.items():
@@ -35,7 +35,7 @@ def measure(size: str, batch: int = 8, repeats: int = 3) -> dict:
 
     from octo_train.config import TrainConfig, model_config
     from octo_train.model import ModelSpec, count_params
-    from octo_train.train import Learner
+    from octo_train.learner import Learner
 
     spec = ModelSpec((("primary", (256, 256)), ("wrist", (128, 128))), 2, 4, 7, 512)
     learner = Learner(model_config(size), spec, TrainConfig(batch_size=batch))

@@ -13,6 +13,7 @@ import numpy as np
 
 
 def checkpoint_manager(run_dir: str, keep: int):
+    """The Orbax manager of RUN_DIR/checkpoints (created if missing), keeping the last ``keep``."""
     import orbax.checkpoint as ocp
 
     return ocp.CheckpointManager(
@@ -22,6 +23,8 @@ def checkpoint_manager(run_dir: str, keep: int):
 
 
 def save_checkpoint(mngr, step: int, params, opt_state, meta: dict[str, Any]) -> None:
+    """Write checkpoint ``step``: the state {params, opt_state} and the JSON ``meta``; returns
+    once it is on disk."""
     import orbax.checkpoint as ocp
 
     mngr.save(
@@ -35,6 +38,8 @@ def save_checkpoint(mngr, step: int, params, opt_state, meta: dict[str, Any]) ->
 
 
 def restore_checkpoint(mngr, step: int, params_like, opt_like):
+    """Checkpoint ``step`` -> (params, opt_state, meta), restored into the structures (and
+    shardings) of ``params_like`` / ``opt_like``."""
     import orbax.checkpoint as ocp
 
     abstract = {"params": params_like, "opt_state": opt_like}

@@ -37,6 +37,7 @@ class ModelConfig:
 
     @property
     def patch_downsample(self) -> int:
+        """Pixels per patch side: 2 per stride-2 convolution of the stem."""
         return 2 ** len(self.stem_channels)
 
 
@@ -87,4 +88,5 @@ class TrainConfig:
     text_encoder: str | None = None  # None: "use", or the pretrained run's when finetuning
 
     def as_dict(self) -> dict[str, Any]:
+        """The settings as a plain dict (run.json's ``train``)."""
         return dataclasses.asdict(self)

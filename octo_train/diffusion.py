@@ -27,6 +27,8 @@ def cosine_schedule(steps: int, s: float = 0.008) -> dict[str, np.ndarray]:
 
 
 class FourierFeatures(nn.Module):
+    """Learned Fourier features of the diffusion step: t [...] -> [..., dim]."""
+
     dim: int = 32
 
     @nn.compact
@@ -37,6 +39,8 @@ class FourierFeatures(nn.Module):
 
 
 class ResBlock(nn.Module):
+    """A residual MLP block of the head: [..., hidden] -> [..., hidden]."""
+
     hidden: int
 
     @nn.compact

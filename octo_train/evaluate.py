@@ -6,7 +6,8 @@ when it has none), the policy's first predicted action, compared with the record
 standardized action. Translation and
 rotation errors are divided by each dataset's standard deviation (from the curated statistics)
 so datasets with other units compare; the gripper counts as correct when both sides agree on
-open (> 0.5) or closed.
+open (> 0.5) or closed. The samples come from ``oxe_pipeline.stream.eval_samples`` (the stream's
+frame and trajectory ops, so they match what training saw).
 """
 
 from __future__ import annotations
@@ -16,57 +17,20 @@ from typing import Any
 import numpy as np
 
 from oxe_pipeline.core import schema
-from oxe_pipeline.stream import frames, trajectory
+from oxe_pipeline.stream.eval_samples import episodes_as_samples
 
-
-def episodes_as_samples(path: str, spec, *, max_steps: int | None = None) -> list[dict[str, Any]]:
-    """Every step of every episode of a standardized dataset's train split -> model-ready
-    samples (decoded, resized, no augmentation) with the recorded action."""
-    from oxe_pipeline.io import rlds
-
-    sizes = dict(spec.cameras)
-    out = []
-    for ep in rlds.iter_episodes(path):
-        steps, meta = ep["steps"], ep["episode_metadata"]
-        n = len(steps["action"])
-        images = {}
-        for role, size in sizes.items():
-            has = bool(meta.get(f"episode_metadata/has_image_{role}", False))
-            raw = steps.get(f"observation/image_{role}")
-            images[role] = (
-                [frames.process_image(frames.decode(b), size, None) for b in raw]
-                if has and raw is not None
-                else None
-            )
-        text = schema.as_text(steps["language_instruction"][0])
-        history, history_pad = trajectory.history_indices(n, spec.window)
-        for t in (
-            range(n) if max_steps is None else np.linspace(0, n - 1, min(n, max_steps)).astype(int)
-        ):
-            window, pad = history[t], history_pad[t]
-            # one task at a time, as in training (task augmentation keeps one of the two):
-            # the instruction when there is one, else the episode's last frame as the goal
-            obs, task = {"timestep_pad_mask": pad}, {"language_instruction": text}
-            for role in sizes:
-                if images[role] is not None:
-                    obs[f"image_{role}"] = np.stack([images[role][i] for i in window])
-                    if not text:
-                        task[f"image_{role}"] = images[role][-1]
-            out.append(
-                {
-                    "obs": obs,
-                    "task": task,
-                    "action": steps["action"][t],
-                    "episode": meta["episode_metadata/source_episode"],
-                    "t": t,
-                }
-            )
-    return out
+__all__ = [  # episodes_as_samples is the stream's, importable from here too
+    "episodes_as_samples",
+    "evaluate_mean_baseline",
+    "evaluate_policy",
+    "score",
+]
 
 
 def _stack(samples: list[dict[str, Any]]) -> tuple[dict, dict]:
+    """Samples -> batched (observation, task) dicts, as ``OctoPolicy.sample_actions`` reads."""
     obs = {k: np.stack([s["obs"][k] for s in samples]) for k in samples[0]["obs"]}
-    task = {"language_instruction": [s["task"]["language_instruction"] for s in samples]}
+    task = {schema.LANGUAGE_KEY: [s["task"][schema.LANGUAGE_KEY] for s in samples]}
     for k in samples[0]["task"]:
         if k.startswith("image_"):
             task[k] = np.stack([s["task"][k] for s in samples])

@@ -7,10 +7,13 @@ import json
 import os
 from typing import Any
 
+from oxe_pipeline.core.files import write_bytes_atomically
+
 METRICS_FILE = "metrics.jsonl"
 
 
 def tensorboard_writer(run_dir: str):
+    """A tensorboardX writer into RUN_DIR/tensorboard, None when tensorboardX is missing."""
     try:
         from tensorboardX import SummaryWriter
     except ImportError:
@@ -19,6 +22,8 @@ def tensorboard_writer(run_dir: str):
 
 
 def log_metrics(run_dir: str, writer, record: dict[str, Any]) -> None:
+    """Append ``record`` ({"step": int, name: float, ...}) to metrics.jsonl, and its scalars to
+    ``writer`` when there is one."""
     with open(os.path.join(run_dir, METRICS_FILE), "a") as f:
         f.write(json.dumps(record) + "\n")
     if writer is not None:
@@ -41,12 +46,11 @@ def truncate_metrics(run_dir: str, step: int) -> None:
                     keep.append(line)
             except (ValueError, KeyError):  # a line cut off by a kill
                 continue
-    from oxe_pipeline.core.files import write_bytes_atomically
-
     write_bytes_atomically(path, "".join(keep).encode())
 
 
 def read_metrics(run_dir: str) -> list[dict[str, Any]]:
+    """Every record of RUN_DIR/metrics.jsonl, in order ([] when there is none)."""
     path = os.path.join(run_dir, METRICS_FILE)
     if not os.path.exists(path):
         return []

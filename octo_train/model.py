@@ -25,6 +25,7 @@ import numpy as np
 
 from octo_train.config import ModelConfig
 from octo_train.diffusion import DiffusionHead
+from oxe_pipeline.core import schema
 
 TASK, OBS, READOUT = 0, 1, 2
 
@@ -42,6 +43,7 @@ class ModelSpec:
     text_dim: int
 
     def as_dict(self) -> dict[str, Any]:
+        """The spec as JSON values (run.json's ``spec``)."""
         return {
             "cameras": [[r, list(s)] for r, s in self.cameras],
             "window": self.window,
@@ -52,6 +54,7 @@ class ModelSpec:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ModelSpec:
+        """The inverse of ``as_dict``."""
         return cls(
             tuple((r, tuple(s)) for r, s in d["cameras"]),
             d["window"],
@@ -149,6 +152,9 @@ class ConvStem(nn.Module):
 
 
 class Block(nn.Module):
+    """A pre-norm transformer block: tokens [B, N, width] with a bool mask [B, 1, N, N] ->
+    tokens [B, N, width]."""
+
     width: int
     heads: int
     mlp_ratio: int
@@ -228,6 +234,7 @@ class Octo(nn.Module):
         )
 
     def embed(self, batch: dict[str, jnp.ndarray], train: bool = False) -> jnp.ndarray:
+        """Model inputs (keys as ``model_inputs``) -> readout embeddings [B, W, width]."""
         cfg, spec = self.cfg, self.spec
         b = batch["observation/timestep_pad_mask"].shape[0]
         w = spec.window
@@ -244,23 +251,21 @@ class Octo(nn.Module):
             )
         )
         for role, _ in spec.cameras:
-            goal = self.goal_stems[role](batch[f"task/image_{role}"])
+            goal = self.goal_stems[role](batch[schema.task_image_key(role)])
             tokens.append(goal + self.pos[f"goal_{role}"])
             valid.append(
-                jnp.repeat(
-                    batch[f"task/pad_mask_dict/image_{role}"][:, None], goal.shape[1], axis=1
-                )
+                jnp.repeat(batch[schema.task_mask_key(role)][:, None], goal.shape[1], axis=1)
             )
         obs = {}
         for role, _ in spec.cameras:
-            img = batch[f"observation/image_{role}"]
+            img = batch[schema.observation_image_key(role)]
             t = self.obs_stems[role](img.reshape(b * w, *img.shape[2:]))
             obs[role] = t.reshape(b, w, t.shape[1], cfg.width) + self.pos[f"obs_{role}"]
         step_ok = batch["observation/timestep_pad_mask"]
         for t in range(w):
             for role, _ in spec.cameras:
                 tokens.append(obs[role][:, t])
-                ok = batch[f"observation/pad_mask_dict/image_{role}"][:, t] & step_ok[:, t]
+                ok = batch[schema.observation_mask_key(role)][:, t] & step_ok[:, t]
                 valid.append(jnp.repeat(ok[:, None], obs[role].shape[2], axis=1))
             tokens.append(jnp.broadcast_to(self.readout[t], (b, 1, cfg.width)))
             valid.append(jnp.ones((b, 1), bool))
@@ -278,6 +283,8 @@ class Octo(nn.Module):
         return self.head(self.embed(batch, train), noisy_actions, diffusion_steps, train)
 
     def predict_noise(self, embeddings, noisy_actions, diffusion_steps):
+        """The head alone: embeddings [B, W, D], noisy chunks [B, W, H*A], steps [B, W] ->
+        predicted noise [B, W, H*A]."""
         return self.head(embeddings, noisy_actions, diffusion_steps, False)
 
 
@@ -292,10 +299,10 @@ def model_inputs(
     }
     for role, _ in spec.cameras:
         for key in (
-            f"observation/image_{role}",
-            f"task/image_{role}",
-            f"observation/pad_mask_dict/image_{role}",
-            f"task/pad_mask_dict/image_{role}",
+            schema.observation_image_key(role),
+            schema.task_image_key(role),
+            schema.observation_mask_key(role),
+            schema.task_mask_key(role),
         ):
             out[key] = batch[key]
     return out

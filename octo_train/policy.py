@@ -16,12 +16,19 @@ from typing import Any
 
 import numpy as np
 
+from octo_train.checkpoints import restore_params
 from octo_train.config import ModelConfig, TrainConfig
+from octo_train.learner import Learner
 from octo_train.model import ModelSpec
+from octo_train.run_dir import read_run
+from octo_train.text import text_encoder
+from oxe_pipeline.core import schema
 from oxe_pipeline.stream import trajectory
 
 
 class OctoPolicy:
+    """A trained policy: parameters, configs, spec and per-dataset statistics (see above)."""
+
     def __init__(
         self,
         params,
@@ -31,9 +38,6 @@ class OctoPolicy:
         statistics: dict[str, Any],
         normalization: str,
     ):
-        from octo_train.text import text_encoder
-        from octo_train.train import Learner
-
         self.params = params
         self.spec = spec
         self.statistics = statistics
@@ -44,8 +48,6 @@ class OctoPolicy:
     @classmethod
     def load(cls, run_dir: str, step: int | None = None) -> OctoPolicy:
         """The policy of a run's checkpoint (the latest unless ``step``)."""
-        from octo_train.checkpoints import restore_params
-
         params, meta = restore_params(run_dir, step)
         return cls(
             params,
@@ -58,20 +60,22 @@ class OctoPolicy:
 
     @property
     def datasets(self) -> list[str]:
+        """The dataset names whose statistics this policy un-normalizes with, sorted."""
         return sorted(self.statistics)
 
     def inputs(self, observation: dict[str, Any], task: dict[str, Any]) -> dict[str, np.ndarray]:
-        """User-facing dicts -> the model's input arrays (with pad masks for what is missing)."""
+        """User-facing dicts (see the module docstring) -> the model's input arrays, with pad
+        masks for what is missing (keys as ``learner.dummy_inputs``)."""
         w = self.spec.window
         first = next(v for k, v in observation.items() if k.startswith("image_"))
         b = first.shape[0]
         pad = np.asarray(observation.get("timestep_pad_mask", np.ones((b, w), bool)), bool)
         out = {"observation/timestep_pad_mask": pad}
         for role, (h, wd) in self.spec.cameras:
-            img = observation.get(f"image_{role}")
+            img = observation.get(schema.image_key(role))
             if img is None:
-                out[f"observation/image_{role}"] = np.zeros((b, w, h, wd, 3), np.uint8)
-                out[f"observation/pad_mask_dict/image_{role}"] = np.zeros((b, w), bool)
+                out[schema.observation_image_key(role)] = np.zeros((b, w, h, wd, 3), np.uint8)
+                out[schema.observation_mask_key(role)] = np.zeros((b, w), bool)
             else:
                 img = np.asarray(img)
                 if img.ndim == 4:  # one frame: it is the last of the window
@@ -81,18 +85,16 @@ class OctoPolicy:
                     out["observation/timestep_pad_mask"] = np.broadcast_to(
                         np.arange(w) == w - 1, (b, w)
                     ).copy()
-                out[f"observation/image_{role}"] = img
-                out[f"observation/pad_mask_dict/image_{role}"] = out[
-                    "observation/timestep_pad_mask"
-                ].copy()
-            goal = task.get(f"image_{role}")
+                out[schema.observation_image_key(role)] = img
+                out[schema.observation_mask_key(role)] = out["observation/timestep_pad_mask"].copy()
+            goal = task.get(schema.image_key(role))
             if goal is None:
-                out[f"task/image_{role}"] = np.zeros((b, h, wd, 3), np.uint8)
-                out[f"task/pad_mask_dict/image_{role}"] = np.zeros(b, bool)
+                out[schema.task_image_key(role)] = np.zeros((b, h, wd, 3), np.uint8)
+                out[schema.task_mask_key(role)] = np.zeros(b, bool)
             else:
-                out[f"task/image_{role}"] = np.asarray(goal)
-                out[f"task/pad_mask_dict/image_{role}"] = np.ones(b, bool)
-        texts = list(task.get("language_instruction", [""] * b))
+                out[schema.task_image_key(role)] = np.asarray(goal)
+                out[schema.task_mask_key(role)] = np.ones(b, bool)
+        texts = list(task.get(schema.LANGUAGE_KEY, [""] * b))
         out["task/language_embedding"] = self.encoder(texts)
         out["task/pad_mask_dict/language_instruction"] = np.array([bool(t) for t in texts])
         return out
@@ -139,6 +141,4 @@ class OctoPolicy:
 
 def describe(run_dir: str) -> dict[str, Any]:
     """run.json of a run (model, training settings, datasets)."""
-    from octo_train.train import read_run
-
     return read_run(run_dir)

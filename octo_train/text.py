@@ -51,10 +51,13 @@ class TextEncoder:
 
     @property
     def cache_size(self) -> int:
+        """How many distinct instructions have been embedded."""
         return len(self._cache)
 
 
 class UseEncoder(TextEncoder):
+    """Universal Sentence Encoder (multilingual v3), 512-d, pure numpy (see above)."""
+
     name = "use"
     dim = 512
 

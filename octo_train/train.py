@@ -1,22 +1,26 @@
 """`oxe train`: train (or finetune) the Octo policy on a manifest's stream.
 
-AdamW (weight decay 0.1 on kernels only), gradient clipping 1.0, learning rate with linear warmup
-then inverse square-root decay, as the report's table. Each step's randomness is
-``fold_in(seed, step)`` and the stream is deterministic, so a run resumed from a checkpoint
-(which holds parameters, optimizer state, step, the stream's position, the configs and the
-normalization statistics) takes the same steps as an uninterrupted one. Orbax writes each
-checkpoint to a temporary folder and renames it, so none is ever half-written.
+``train()`` runs the stages in order: set-up (configs from the arguments, a resumed run's
+run.json or the pretrained run; the learner), the initial state (fresh, resumed from the latest
+checkpoint, or merged from the pretrained run), run.json, the loop (log, validate, checkpoint).
+Each step's randomness is ``fold_in(seed, step)`` and the stream is deterministic, so a run
+resumed from a checkpoint (which holds parameters, optimizer state, step, the stream's position,
+the configs and the normalization statistics) takes the same steps as an uninterrupted one.
+Orbax writes each checkpoint to a temporary folder and renames it, so none is ever half-written.
+
+The learner (model, optimizer, jitted steps) is in ``learner.py``, the stream side in
+``data.py``, run.json in ``run_dir.py``; their public names are importable from here too.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from octo_train.checkpoints import (
     checkpoint_manager,
@@ -26,191 +30,51 @@ from octo_train.checkpoints import (
     save_checkpoint,
 )
 from octo_train.config import ModelConfig, TrainConfig, model_config
-from octo_train.metrics import (
-    log_metrics,
-    tensorboard_writer,
-    truncate_metrics,
+from octo_train.data import Prepared, prepare, spec_from_manifest, validation_batches
+from octo_train.learner import Learner, dummy_inputs, learning_rate, make_optimizer
+from octo_train.metrics import log_metrics, tensorboard_writer, truncate_metrics
+from octo_train.model import ModelSpec, count_params
+from octo_train.run_dir import (
+    CHECKPOINTED_RUN_INFO,
+    RUN_FILE,
+    checkpoint_meta,
+    pretrained_model,
+    pretrained_text_encoder,
+    read_run,
+    resumed_settings,
+    run_info,
+    write_run,
 )
-from octo_train.model import ModelSpec, Octo, count_params, model_inputs
+from octo_train.text import TextEncoder, text_encoder
+from oxe_pipeline.core.errors import OxeError
+from oxe_pipeline.stream import Stream
+from oxe_pipeline.stream.manifest import load_manifest
 
-RUN_FILE = "run.json"
-# what every checkpoint carries of run.json, so a checkpoint alone rebuilds the policy
-CHECKPOINTED_RUN_INFO = ("model", "train", "spec", "statistics", "normalization", "manifest")
-
-
-def spec_from_manifest(manifest: dict[str, Any], text_dim: int) -> ModelSpec:
-    from oxe_pipeline.stream.manifest import settings_of
-
-    s = settings_of(manifest)  # cameras the stream delivers ("off" ones left out)
-    cameras = tuple((role, tuple(size)) for role, size in s.image_sizes.items())
-    return ModelSpec(cameras, s.window, s.action_horizon, manifest["action_dim"], text_dim)
-
-
-def learning_rate(step, peak: float, warmup: int):
-    """Linear warmup to ``peak`` over ``warmup`` steps, then peak * sqrt(warmup / step)."""
-    import jax.numpy as jnp
-
-    s = jnp.asarray(step, jnp.float32) + 1.0
-    w = max(warmup, 1)
-    return peak * jnp.minimum(s / w, jnp.sqrt(w / s))
-
-
-def _decay_mask(params):
-    import jax
-
-    # weight decay on kernels (Dense/Conv weights) only, not biases, norms or embeddings
-    return jax.tree_util.tree_map_with_path(
-        lambda path, _: getattr(path[-1], "key", "") == "kernel", params
-    )
-
-
-def make_optimizer(cfg: TrainConfig):
-    import optax
-
-    return optax.chain(
-        optax.clip_by_global_norm(cfg.grad_clip),
-        optax.adamw(
-            lambda step: learning_rate(step, cfg.learning_rate, cfg.warmup_steps),
-            weight_decay=cfg.weight_decay,
-            mask=_decay_mask,
-        ),
-    )
-
-
-def dummy_inputs(spec: ModelSpec, batch: int = 1) -> dict[str, np.ndarray]:
-    """Zero inputs of the right shapes (for initialisation)."""
-    out = {
-        "observation/timestep_pad_mask": np.ones((batch, spec.window), bool),
-        "task/language_embedding": np.zeros((batch, spec.text_dim), np.float32),
-        "task/pad_mask_dict/language_instruction": np.ones(batch, bool),
-    }
-    for role, (h, w) in spec.cameras:
-        out[f"observation/image_{role}"] = np.zeros((batch, spec.window, h, w, 3), np.uint8)
-        out[f"task/image_{role}"] = np.zeros((batch, h, w, 3), np.uint8)
-        out[f"observation/pad_mask_dict/image_{role}"] = np.ones((batch, spec.window), bool)
-        out[f"task/pad_mask_dict/image_{role}"] = np.ones(batch, bool)
-    return out
-
-
-class Learner:
-    """The model, its parameters and optimizer state, and jitted train / eval steps."""
-
-    def __init__(self, model_cfg: ModelConfig, spec: ModelSpec, train_cfg: TrainConfig):
-        import jax
-        import jax.numpy as jnp
-
-        from octo_train import configure_jax, diffusion
-
-        configure_jax()
-        self.model_cfg, self.spec, self.train_cfg = model_cfg, spec, train_cfg
-        self.model = Octo(model_cfg, spec)
-        self.schedule = diffusion.cosine_schedule(model_cfg.diffusion_steps)
-        self.tx = make_optimizer(train_cfg)
-        self.base_rng = jax.random.PRNGKey(train_cfg.seed)
-        steps = model_cfg.diffusion_steps
-        h_a = spec.horizon * spec.action_dim
-
-        def init_params(rng):
-            inputs = dummy_inputs(spec)
-            return self.model.init(
-                rng,
-                inputs,
-                jnp.zeros((1, spec.window, h_a)),
-                jnp.zeros((1, spec.window), jnp.int32),
-            )["params"]
-
-        self._init_params = jax.jit(init_params)
-
-        n_noise = max(1, model_cfg.diffusion_samples)
-
-        def loss_fn(params, inputs, actions, mask, rng):
-            drop_rng, diff_rng = jax.random.split(rng)
-            # one transformer pass; the (small) head sees n noise draws per sample
-            emb = self.model.apply(
-                {"params": params}, inputs, True, method=Octo.embed, rngs={"dropout": drop_rng}
-            )
-            emb = jnp.tile(emb, (n_noise, 1, 1))
-
-            def apply_noise(noisy, k):
-                return self.model.apply(
-                    {"params": params}, emb, noisy, k, method=Octo.predict_noise
-                )
-
-            reps = (n_noise, 1, 1, 1)
-            return diffusion.diffusion_loss(
-                apply_noise,
-                jnp.tile(actions, reps),
-                jnp.tile(mask, reps),
-                diff_rng,
-                self.schedule,
-                steps,
-            )
-
-        def train_step(params, opt_state, step, inputs, actions, mask):
-            rng = jax.random.fold_in(self.base_rng, step)
-            loss, grads = jax.value_and_grad(loss_fn)(params, inputs, actions, mask, rng)
-            updates, opt_state = self.tx.update(grads, opt_state, params)
-            params = jax.tree_util.tree_map(lambda p, u: p + u, params, updates)
-            metrics = {
-                "loss": loss,
-                "grad_norm": _global_norm(grads),
-                "lr": learning_rate(step, train_cfg.learning_rate, train_cfg.warmup_steps),
-            }
-            return params, opt_state, metrics
-
-        def eval_step(params, inputs, actions, mask, rng):
-            def apply_noise(noisy, k):
-                return self.model.apply({"params": params}, inputs, noisy, k, train=False)
-
-            return diffusion.diffusion_loss(apply_noise, actions, mask, rng, self.schedule, steps)
-
-        def forward(params, inputs, noisy, k):
-            return self.model.apply({"params": params}, inputs, noisy, k, train=False)
-
-        def sample(params, inputs, rng):
-            emb = self.model.apply({"params": params}, inputs, method=Octo.embed)
-            shape = (emb.shape[0], emb.shape[1], h_a)
-
-            def predict(x, k):
-                return self.model.apply({"params": params}, emb, x, k, method=Octo.predict_noise)
-
-            return diffusion.sample(predict, shape, rng, self.schedule, steps)
-
-        self.train_step = jax.jit(train_step, donate_argnums=(0, 1))
-        self.eval_step = jax.jit(eval_step)
-        self.forward = jax.jit(forward)
-        self.sample = jax.jit(sample)
-
-    def init(self, seed: int | None = None):
-        import jax
-
-        params = self._init_params(
-            jax.random.PRNGKey(self.train_cfg.seed if seed is None else seed)
-        )
-        return params, self.tx.init(params)
-
-
-def _global_norm(tree):
-    import jax
-    import jax.numpy as jnp
-
-    return jnp.sqrt(
-        sum(jnp.sum(x.astype(jnp.float32) ** 2) for x in jax.tree_util.tree_leaves(tree))
-    )
-
-
-def prepare(batch: dict[str, Any], spec: ModelSpec, encoder) -> tuple[dict, np.ndarray, np.ndarray]:
-    """A stream batch -> (model inputs, actions [B, W, H, A], loss mask [B, W, H, A])."""
-    inputs = model_inputs(batch, spec, encoder(batch["task/language_instruction"]))
-    mask = batch["action_pad_mask"] & batch["observation/timestep_pad_mask"][:, :, None, None]
-    return inputs, batch["action"], mask
-
-
-# ------------------------------------------------------------------------------ the loop
+__all__ = [  # what callers import from here (some of it defined next door)
+    "CHECKPOINTED_RUN_INFO",
+    "RUN_FILE",
+    "Learner",
+    "TrainResult",
+    "dummy_inputs",
+    "learning_rate",
+    "make_optimizer",
+    "prepare",
+    "pretrained_text_encoder",
+    "read_run",
+    "spec_from_manifest",
+    "train",
+]
 
 
 @dataclasses.dataclass
 class TrainResult:
+    """What a training run did; plain values only, so ``dataclasses.asdict`` is JSON.
+
+    run_dir: as given; steps: the step count trained to; first_loss / last_loss: the first and
+    last logged training losses of this call (NaN when it took no step); val_loss: the last
+    validation loss (None without validation); samples_per_s: training throughput of this call;
+    reinitialized: parameter paths freshly initialized when finetuning; model: the size name."""
+
     run_dir: str
     steps: int
     first_loss: float
@@ -219,6 +83,45 @@ class TrainResult:
     samples_per_s: float
     reinitialized: list[str]
     model: str = ""
+
+
+@dataclasses.dataclass
+class _Run:
+    """What the stages of one ``train()`` call share, fixed at set-up."""
+
+    manifest_path: str
+    run_dir: str
+    manifest: dict[str, Any]
+    cfg: ModelConfig
+    train_cfg: TrainConfig
+    encoder: TextEncoder
+    spec: ModelSpec
+    learner: Learner
+    init_from: str | None
+    continuing: bool  # resuming a run that has its run.json
+
+
+@dataclasses.dataclass
+class _State:
+    """Where the loop starts: parameters, optimizer state, step and stream position."""
+
+    params: Any
+    opt_state: Any
+    start_step: int = 0
+    start_sample: int = 0
+    reinitialized: list[str] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
+class _Progress:
+    """The loop's running figures."""
+
+    t_log: float
+    since_log: int = 0
+    samples_done: int = 0
+    first_loss: float | None = None
+    last_loss: float | None = None
+    val_loss: float | None = None
 
 
 def train(
@@ -233,238 +136,232 @@ def train(
     progress: bool = True,
     stream_overrides: dict[str, Any] | None = None,
 ) -> TrainResult:
-    """Train on ``manifest_path`` into ``run_dir`` (see module docstring).
+    """Train on ``manifest_path`` into ``run_dir`` (see module docstring) -> its TrainResult.
 
     model: a size name (default octo-tiny; with ``init_from``, the pretrained run's own size, the
     only one whose transformer can be kept)."""
     import jax
-    from tqdm import tqdm
 
-    from octo_train.text import text_encoder
-    from oxe_pipeline.core.errors import OxeError
-    from oxe_pipeline.stream import Stream
-    from oxe_pipeline.stream.manifest import load_manifest
-
-    train_cfg = train_cfg or TrainConfig()
-    if train_cfg.text_encoder is None:  # (a resumed run takes its own from run.json below)
-        pre = pretrained_text_encoder(init_from) if init_from else None
-        train_cfg = dataclasses.replace(train_cfg, text_encoder=pre or "use")
-    manifest = load_manifest(manifest_path)
-    os.makedirs(run_dir, exist_ok=True)
-    run_file = os.path.join(run_dir, RUN_FILE)
-    if os.path.exists(run_file) and not resume:
-        raise OxeError(
-            f"{run_dir} already holds a run; pass --resume to continue it or choose another --out"
-        )
-    if resume and os.path.exists(run_file):
-        saved = read_run(run_dir)
-        model, model_overrides = saved["model"]["name"], _tuple_fields(saved["model"])
-        train_cfg = dataclasses.replace(TrainConfig(**saved["train"]), steps=train_cfg.steps)
-        if (
-            init_from
-            and saved.get("init_from")
-            and os.path.abspath(init_from) != os.path.abspath(saved["init_from"])
-        ):
-            raise OxeError(
-                f"{run_dir} finetunes from {saved['init_from']}; --resume cannot switch it to {init_from}"
-            )
-        init_from = init_from or saved.get("init_from")  # killed before its first checkpoint
-    elif init_from:
-        model, model_overrides = _pretrained_model(init_from, model, model_overrides, train_cfg)
-    cfg = model_config(model or "octo-tiny", **(model_overrides or {}))
-    encoder = text_encoder(train_cfg.text_encoder)
-    spec = spec_from_manifest(manifest, encoder.dim)
-    learner = Learner(cfg, spec, train_cfg)
-    params, opt_state = learner.init()
-    mngr = checkpoint_manager(run_dir, train_cfg.keep_checkpoints)
-    start_step, start_sample, reinit = 0, 0, []
-    latest = mngr.latest_step() if resume else None
-    if latest is not None:
-        params, opt_state, meta = restore_checkpoint(mngr, latest, params, opt_state)
-        start_step, start_sample = int(meta["step"]), int(meta["stream"]["samples"])
-        truncate_metrics(run_dir, start_step)
-    elif resume:  # killed before its first checkpoint: start over, logging each step once
-        truncate_metrics(run_dir, 0)
-    if latest is None and init_from:
-        pre_params, _ = restore_params(init_from)
-        params, kept, reinit = merge_pretrained(params, pre_params)
-        opt_state = learner.tx.init(params)
-        print(
-            f"finetuning from {init_from}: kept {len(kept)} pretrained tensors, re-initialized {len(reinit)}:"
-        )
-        for path in reinit:
-            print(f"  re-initialized {path}")
-    run_info = {
-        "model": dataclasses.asdict(cfg),
-        "train": train_cfg.as_dict(),
-        "spec": spec.as_dict(),
-        "manifest": os.path.abspath(manifest_path),
-        "mixture": manifest["mixture"]["name"],
-        "parameters": count_params(params),
-        "init_from": init_from,
-        "reinitialized": reinit,
-        "statistics": {
-            d["name"]: {**d["statistics"], "action_dim": d["layout"]["action_dim"]}
-            for d in manifest["datasets"]
-        },
-        "normalization": manifest["stream"]["normalization"],
-    }
-    if not (resume and os.path.exists(run_file)):
-        from oxe_pipeline.core.files import write_json_atomically
-
-        write_json_atomically(run_file, run_info)
-
-    stream_kwargs = {"batch_size": train_cfg.batch_size, **(stream_overrides or {})}
-    val_batches = _validation_batches(manifest, spec, encoder, train_cfg, stream_kwargs)
+    run = _set_up(manifest_path, run_dir, model, model_overrides, train_cfg, resume, init_from)
+    state, mngr = _initial_state(run, resume)
+    info = _record_run(run, state)
+    stream_kwargs = {"batch_size": run.train_cfg.batch_size, **(stream_overrides or {})}
+    val_batches = validation_batches(
+        run.manifest, run.spec, run.encoder, run.train_cfg, stream_kwargs
+    )
     writer = tensorboard_writer(run_dir)
-    first_loss = last_loss = val_loss = None
     t_start = time.perf_counter()
-    samples_done = 0
-    with Stream(manifest, role="train", start_sample=start_sample, **stream_kwargs) as stream:
-        bar = tqdm(
-            total=train_cfg.steps,
-            initial=start_step,
-            desc=f"train {cfg.name}",
-            unit="step",
-            disable=not progress,
-            dynamic_ncols=True,
-        )
-        t_log, since_log = time.perf_counter(), 0
-        for step in range(start_step, train_cfg.steps):
-            batch = next(stream)
-            inputs, actions, mask = prepare(batch, spec, encoder)
-            params, opt_state, metrics = learner.train_step(
-                params, opt_state, step, inputs, actions, mask
-            )
-            samples_done += train_cfg.batch_size
-            since_log += 1
-            last = step + 1 == train_cfg.steps
-            do_eval = bool(val_batches) and ((step + 1) % train_cfg.eval_every == 0 or last)
-            if do_eval or step == start_step or (step + 1) % train_cfg.log_every == 0 or last:
-                loss = float(metrics["loss"])
-                first_loss = loss if first_loss is None else first_loss
-                last_loss = loss
-                now = time.perf_counter()
-                rate = train_cfg.batch_size * since_log / max(now - t_log, 1e-9)
-                t_log, since_log = now, 0
-                record = {
-                    "step": step + 1,
-                    "loss": loss,
-                    "lr": float(metrics["lr"]),
-                    "grad_norm": float(metrics["grad_norm"]),
-                    "samples_per_s": rate,
-                }
-                if do_eval:
-                    val_loss = _evaluate(learner, params, val_batches, step)
-                    record["val_loss"] = val_loss
-                    t_log = time.perf_counter()  # evaluation time is not training throughput
-                log_metrics(run_dir, writer, record)
-                bar.set_postfix(loss=f"{loss:.4f}", lr=f"{record['lr']:.2e}", sps=f"{rate:.1f}")
-            bar.update(1)
-            if (step + 1) % train_cfg.checkpoint_every == 0 or step + 1 == train_cfg.steps:
-                meta = {
-                    "step": step + 1,
-                    "stream": stream.state(),
-                    **{k: run_info[k] for k in CHECKPOINTED_RUN_INFO},
-                }
-                save_checkpoint(
-                    mngr,
-                    step + 1,
-                    params,
-                    opt_state,
-                    json.loads(json.dumps(meta, default=_jsonable)),
-                )
-        bar.close()
+    with Stream(
+        run.manifest, role="train", start_sample=state.start_sample, **stream_kwargs
+    ) as stream:
+        done = _loop(run, state, info, mngr, stream, val_batches, writer, progress)
     if writer is not None:
         writer.close()
     elapsed = time.perf_counter() - t_start
     jax.effects_barrier()
     return TrainResult(
         run_dir,
-        train_cfg.steps,
-        first_loss or float("nan"),
-        last_loss or float("nan"),
-        val_loss,
-        samples_done / max(elapsed, 1e-9),
-        reinit,
-        cfg.name,
+        run.train_cfg.steps,
+        done.first_loss or float("nan"),
+        done.last_loss or float("nan"),
+        done.val_loss,
+        done.samples_done / max(elapsed, 1e-9),
+        state.reinitialized,
+        run.cfg.name,
     )
 
 
-def read_run(run_dir: str) -> dict[str, Any] | None:
-    """A run's run.json (model and training configs, spec, statistics), None if it has none."""
-    from oxe_pipeline.core.files import read_json
-
-    path = os.path.join(run_dir, RUN_FILE)
-    return read_json(path) if os.path.exists(path) else None
+# ------------------------------------------------------------------------------ set-up
 
 
-def pretrained_text_encoder(run_dir: str) -> str | None:
-    """The text encoder a finished run was trained with (None when it does not say)."""
-    run = read_run(run_dir)
-    return run["train"].get("text_encoder") if run else None
+def _set_up(
+    manifest_path: str,
+    run_dir: str,
+    model: str | None,
+    model_overrides: dict[str, Any] | None,
+    train_cfg: TrainConfig | None,
+    resume: bool,
+    init_from: str | None,
+) -> _Run:
+    """The configs (from the arguments, a resumed run's run.json or the pretrained run), the
+    text encoder, the spec and the learner; refuses to overwrite a run without ``resume``."""
+    train_cfg = train_cfg or TrainConfig()
+    if train_cfg.text_encoder is None:  # (a resumed run takes its own from run.json below)
+        pre = pretrained_text_encoder(init_from) if init_from else None
+        train_cfg = dataclasses.replace(train_cfg, text_encoder=pre or "use")
+    manifest = load_manifest(manifest_path)
+    continuing = _open_run_dir(run_dir, resume)
+    if continuing:
+        model, model_overrides, train_cfg, init_from = resumed_settings(
+            run_dir, train_cfg, init_from
+        )
+    elif init_from:
+        model, model_overrides = pretrained_model(init_from, model, model_overrides, train_cfg)
+    cfg = model_config(model or "octo-tiny", **(model_overrides or {}))
+    encoder = text_encoder(train_cfg.text_encoder)
+    spec = spec_from_manifest(manifest, encoder.dim)
+    learner = Learner(cfg, spec, train_cfg)
+    return _Run(
+        manifest_path,
+        run_dir,
+        manifest,
+        cfg,
+        train_cfg,
+        encoder,
+        spec,
+        learner,
+        init_from,
+        continuing,
+    )
 
 
-def _jsonable(x):
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, tuple):
-        return list(x)
-    raise TypeError(type(x))
-
-
-def _pretrained_model(
-    init_from: str, model: str | None, overrides: dict[str, Any] | None, train_cfg: TrainConfig
-) -> tuple[str, dict[str, Any] | None]:
-    """The model size to finetune with: the pretrained run's own (its transformer is what is
-    kept). A different ``model`` is refused; a different text encoder is allowed and said."""
-    from oxe_pipeline.core.errors import OxeError
-
-    pre = read_run(init_from)
-    if pre is None:
-        raise OxeError(f"--init {init_from}: not a training run (no {RUN_FILE})")
-    name = pre["model"]["name"]
-    if model is not None and model != name:
+def _open_run_dir(run_dir: str, resume: bool) -> bool:
+    """Create ``run_dir`` if missing -> whether it holds a run to continue; a run there without
+    ``resume`` is refused (OxeError)."""
+    os.makedirs(run_dir, exist_ok=True)
+    run_file = os.path.join(run_dir, RUN_FILE)
+    if os.path.exists(run_file) and not resume:
         raise OxeError(
-            f"--init {init_from} is a {name} run; finetuning keeps its transformer, so the model "
-            f"must be {name} (leave --config out), not {model}"
+            f"{run_dir} already holds a run; pass --resume to continue it or choose another --out"
         )
-    encoder = pre["train"].get("text_encoder")
-    if encoder and encoder != train_cfg.text_encoder:
-        print(
-            f"finetuning note: language is embedded with {train_cfg.text_encoder!r}, the "
-            f"pretrained run used {encoder!r}; the language projection is re-learned"
+    return resume and os.path.exists(run_file)
+
+
+# ----------------------------------------------------------------------- resume or init
+
+
+def _initial_state(run: _Run, resume: bool) -> tuple[_State, Any]:
+    """(the state the loop starts from, the run's checkpoint manager): fresh parameters, the
+    latest checkpoint when resuming (metrics logged after it are dropped), or, without a
+    checkpoint, the pretrained run's parameters merged in when finetuning."""
+    params, opt_state = run.learner.init()
+    mngr = checkpoint_manager(run.run_dir, run.train_cfg.keep_checkpoints)
+    state = _State(params, opt_state)
+    latest = mngr.latest_step() if resume else None
+    if latest is not None:
+        params, opt_state, meta = restore_checkpoint(mngr, latest, params, opt_state)
+        state = _State(params, opt_state, int(meta["step"]), int(meta["stream"]["samples"]))
+        truncate_metrics(run.run_dir, state.start_step)
+    elif resume:  # killed before its first checkpoint: start over, logging each step once
+        truncate_metrics(run.run_dir, 0)
+    if latest is None and run.init_from:
+        state = _finetuning_state(run.learner, params, run.init_from)
+    return state, mngr
+
+
+def _finetuning_state(learner: Learner, params, init_from: str) -> _State:
+    """Fresh ``params`` with every tensor the pretrained run shares copied in, a fresh optimizer
+    state; the re-initialized paths are listed on stdout."""
+    pre_params, _ = restore_params(init_from)
+    params, kept, reinit = merge_pretrained(params, pre_params)
+    opt_state = learner.tx.init(params)
+    print(
+        f"finetuning from {init_from}: kept {len(kept)} pretrained tensors, re-initialized {len(reinit)}:"
+    )
+    for path in reinit:
+        print(f"  re-initialized {path}")
+    return _State(params, opt_state, reinitialized=reinit)
+
+
+def _record_run(run: _Run, state: _State) -> dict[str, Any]:
+    """The run's run.json contents, written unless a resumed run has it already."""
+    info = run_info(
+        run.cfg,
+        run.train_cfg,
+        run.spec,
+        run.manifest_path,
+        run.manifest,
+        count_params(state.params),
+        run.init_from,
+        state.reinitialized,
+    )
+    if not run.continuing:
+        write_run(run.run_dir, info)
+    return info
+
+
+# ------------------------------------------------------------------------------ the loop
+
+
+def _loop(
+    run: _Run,
+    state: _State,
+    info: dict[str, Any],
+    mngr,
+    stream: Stream,
+    val_batches: list[Prepared],
+    writer,
+    show_progress: bool,
+) -> _Progress:
+    """Steps ``state.start_step`` to ``train_cfg.steps``: a train step per stream batch, logging
+    (with validation every ``eval_every`` steps and at the end) and checkpointing."""
+    cfg = run.train_cfg
+    bar = tqdm(
+        total=cfg.steps,
+        initial=state.start_step,
+        desc=f"train {run.cfg.name}",
+        unit="step",
+        disable=not show_progress,
+        dynamic_ncols=True,
+    )
+    done = _Progress(t_log=time.perf_counter())
+    params, opt_state = state.params, state.opt_state
+    for step in range(state.start_step, cfg.steps):
+        inputs, actions, mask = prepare(next(stream), run.spec, run.encoder)
+        params, opt_state, metrics = run.learner.train_step(
+            params, opt_state, step, inputs, actions, mask
         )
-    return name, {**_tuple_fields(pre["model"]), **(overrides or {})}
+        done.samples_done += cfg.batch_size
+        done.since_log += 1
+        last = step + 1 == cfg.steps
+        do_eval = bool(val_batches) and ((step + 1) % cfg.eval_every == 0 or last)
+        if do_eval or step == state.start_step or (step + 1) % cfg.log_every == 0 or last:
+            evaluate_on = val_batches if do_eval else []
+            _log_step(run, done, step + 1, metrics, writer, bar, params, evaluate_on)
+        bar.update(1)
+        if (step + 1) % cfg.checkpoint_every == 0 or last:
+            meta = checkpoint_meta(info, step + 1, stream.state())
+            save_checkpoint(mngr, step + 1, params, opt_state, meta)
+    bar.close()
+    return done
 
 
-def _tuple_fields(model_dict: dict[str, Any]) -> dict[str, Any]:
-    """A saved model config -> the overrides that rebuild it from its size name."""
-    cfg = dataclasses.asdict(ModelConfig.from_dict(model_dict))
-    cfg.pop("name")
-    return cfg
-
-
-def _validation_batches(manifest, spec, encoder, cfg: TrainConfig, stream_kwargs):
-    """A fixed set of held-out batches (no augmentation), so validation losses compare."""
-    from oxe_pipeline.stream import Stream
-
-    if cfg.eval_batches <= 0:
-        return []
-    kwargs = {
-        **stream_kwargs,
-        "augment": False,
-        "shuffle_buffer": min(int(manifest["stream"]["shuffle_buffer"]), 500),
+def _log_step(
+    run: _Run,
+    done: _Progress,
+    step: int,
+    metrics,
+    writer,
+    bar,
+    params,
+    val_batches: list[Prepared],
+) -> None:
+    """Log the metrics after ``step`` steps (and the validation loss of ``params`` on
+    ``val_batches`` when there are any) to metrics.jsonl, TensorBoard and the progress bar;
+    throughput counts since the last log, validation time left out."""
+    loss = float(metrics["loss"])
+    done.first_loss = loss if done.first_loss is None else done.first_loss
+    done.last_loss = loss
+    now = time.perf_counter()
+    rate = run.train_cfg.batch_size * done.since_log / max(now - done.t_log, 1e-9)
+    done.t_log, done.since_log = now, 0
+    record = {
+        "step": step,
+        "loss": loss,
+        "lr": float(metrics["lr"]),
+        "grad_norm": float(metrics["grad_norm"]),
+        "samples_per_s": rate,
     }
-    try:
-        with Stream(manifest, role="val", **kwargs) as s:
-            return [prepare(next(s), spec, encoder) for _ in range(cfg.eval_batches)]
-    except Exception as exc:  # a mixture without held-out episodes: say so, train anyway
-        print(f"no validation: {exc}")
-        return []
+    if val_batches:
+        done.val_loss = _validation_loss(run.learner, params, val_batches)
+        record["val_loss"] = done.val_loss
+        done.t_log = time.perf_counter()  # evaluation time is not training throughput
+    log_metrics(run.run_dir, writer, record)
+    bar.set_postfix(loss=f"{loss:.4f}", lr=f"{record['lr']:.2e}", sps=f"{rate:.1f}")
 
 
-def _evaluate(learner, params, batches, step) -> float:
+def _validation_loss(learner: Learner, params, batches: list[Prepared]) -> float:
+    """Mean diffusion loss over the held-out batches, with the same noise every evaluation."""
     import jax
 
     rng = jax.random.PRNGKey(12345)  # the same noise every evaluation

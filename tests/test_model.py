@@ -18,7 +18,7 @@ from octo_train.model import (
     structural_mask,
     token_layout,
 )
-from octo_train.train import dummy_inputs
+from octo_train.learner import dummy_inputs
 
 SPEC = ModelSpec((("primary", (256, 256)), ("wrist", (128, 128))), 2, 4, 7, 512)
 
