@@ -34,8 +34,8 @@ def measure(size: str, batch: int = 8, repeats: int = 3) -> dict:
     import jax.numpy as jnp
 
     from octo_train.config import TrainConfig, model_config
-    from octo_train.model import ModelSpec, count_params
     from octo_train.learner import Learner
+    from octo_train.model import ModelSpec, count_params
 
     spec = ModelSpec((("primary", (256, 256)), ("wrist", (128, 128))), 2, 4, 7, 512)
     learner = Learner(model_config(size), spec, TrainConfig(batch_size=batch))

@@ -202,7 +202,9 @@ def test_layer_rule_catches_a_violation(tmp_path):
     assert "octo_train" not in ALLOWED[STREAM]
     tree = ast.parse("from oxe_pipeline.stream import manifest\n")
     modules = {"oxe_pipeline.stream", "oxe_pipeline.stream.manifest"}
-    assert _targets(tree.body[0], "oxe_pipeline.core.x", modules) == ["oxe_pipeline.stream.manifest"]
+    assert _targets(tree.body[0], "oxe_pipeline.core.x", modules) == [
+        "oxe_pipeline.stream.manifest"
+    ]
 
 
 def test_cli_imports_no_heavy_library():

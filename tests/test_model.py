@@ -7,6 +7,7 @@ import pytest
 
 from octo_train import diffusion
 from octo_train.config import model_config
+from octo_train.learner import dummy_inputs
 from octo_train.model import (
     OBS,
     READOUT,
@@ -18,7 +19,6 @@ from octo_train.model import (
     structural_mask,
     token_layout,
 )
-from octo_train.learner import dummy_inputs
 
 SPEC = ModelSpec((("primary", (256, 256)), ("wrist", (128, 128))), 2, 4, 7, 512)
 
