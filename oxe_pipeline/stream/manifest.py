@@ -117,52 +117,11 @@ def build_manifest(
     datasets = []
     excluded = [{"name": n, "reason": r} for n, r in res.excluded]
     for d in res.datasets:
-        conv = rlds.read_conversion(d.path)
-        st = d.statistics
-        cams = st.get("cameras", {})
-        streamed = {
-            "primary": cams.get("primary_share", 1.0) > 0,
-            "wrist": cams.get("wrist_share", 0.0) > 0,
-        }
-        if not any(has and role in settings.image_sizes for role, has in streamed.items()):
-            real = [role for role, has in streamed.items() if has] or ["none"]
-            excluded.append(
-                {
-                    "name": d.name,
-                    "reason": f"none of its cameras ({', '.join(real)}) is streamed "
-                    f"(image_sizes: {', '.join(settings.image_sizes)})",
-                }
-            )
-            continue
-        splits = {s: v["num_trajectories"] for s, v in st.get("splits", {}).items()}
-        datasets.append(
-            {
-                "name": d.name,
-                "path": os.path.abspath(d.path),
-                "fingerprint": d.fingerprint,
-                "weight": d.share,
-                "multiplier": d.multiplier,
-                "transitions": d.transitions,
-                "episodes": d.episodes,
-                "splits": splits,
-                "action_encoding": conv.get("action_encoding", "eef_delta"),
-                "layout": conv["layout"],
-                "has_wrist": d.has_wrist,
-                "has_language": d.has_language,
-                "statistics": {
-                    "action": {
-                        k: st["action"][k]
-                        for k in ("mean", "std", "min", "max", "q01", "q99", "mask")
-                    },
-                    "proprio": {
-                        k: st["proprio"][k]
-                        for k in ("mean", "std", "min", "max", "q01", "q99", "mask")
-                    },
-                    "num_transitions": st["num_transitions"],
-                    "num_trajectories": st["num_trajectories"],
-                },
-            }
-        )
+        not_streamed = _unstreamed_reason(d.statistics, settings)
+        if not_streamed:
+            excluded.append({"name": d.name, "reason": not_streamed})
+        else:
+            datasets.append(_manifest_entry(d))
     if not datasets:
         reasons = "; ".join(f"{e['name']}: {e['reason']}" for e in excluded)
         raise OxeError(f"mixture {mixture.name}: no dataset left to train on ({reasons})")
@@ -188,6 +147,52 @@ def build_manifest(
         "action_encodings": sorted({d["action_encoding"] for d in datasets}),
         "stream": settings.as_dict(),
         "schema_version": schema.SCHEMA_VERSION,
+    }
+
+
+STATISTICS_KEYS = ("mean", "std", "min", "max", "q01", "q99", "mask")
+
+
+def _unstreamed_reason(st: dict[str, Any], settings: StreamSettings) -> str | None:
+    """Why a dataset cannot be streamed (none of its cameras is), or None when it can."""
+    cams = st.get("cameras", {})
+    streamed = {
+        "primary": cams.get("primary_share", 1.0) > 0,
+        "wrist": cams.get("wrist_share", 0.0) > 0,
+    }
+    if any(has and role in settings.image_sizes for role, has in streamed.items()):
+        return None
+    real = [role for role, has in streamed.items() if has] or ["none"]
+    return (
+        f"none of its cameras ({', '.join(real)}) is streamed "
+        f"(image_sizes: {', '.join(settings.image_sizes)})"
+    )
+
+
+def _manifest_entry(d) -> dict[str, Any]:
+    """One resolved dataset (mixtures.resolve) -> its manifest entry: where it is, what it holds,
+    its weight and the statistics the stream normalizes with."""
+    conv = rlds.read_conversion(d.path)
+    st = d.statistics
+    return {
+        "name": d.name,
+        "path": os.path.abspath(d.path),
+        "fingerprint": d.fingerprint,
+        "weight": d.share,
+        "multiplier": d.multiplier,
+        "transitions": d.transitions,
+        "episodes": d.episodes,
+        "splits": {s: v["num_trajectories"] for s, v in st.get("splits", {}).items()},
+        "action_encoding": conv.get("action_encoding", "eef_delta"),
+        "layout": conv["layout"],
+        "has_wrist": d.has_wrist,
+        "has_language": d.has_language,
+        "statistics": {
+            "action": {k: st["action"][k] for k in STATISTICS_KEYS},
+            "proprio": {k: st["proprio"][k] for k in STATISTICS_KEYS},
+            "num_transitions": st["num_transitions"],
+            "num_trajectories": st["num_trajectories"],
+        },
     }
 
 
