@@ -98,7 +98,7 @@ def test_moving_keeps_the_cache(converted_sample, tmp_path):
 
 def test_changed_standardizer_version_invalidates(converted_sample, monkeypatch):
     fp, _ = stats.dataset_fingerprint(converted_sample)
-    monkeypatch.setattr(stats, "current_standardizer_version", lambda name: "9.9.9")
+    monkeypatch.setattr(stats.dataset, "current_standardizer_version", lambda name: "9.9.9")
     fp2, _ = stats.dataset_fingerprint(converted_sample)
     assert fp != fp2
     assert stats.load_statistics(converted_sample)[1] is False
