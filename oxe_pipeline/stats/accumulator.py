@@ -9,6 +9,10 @@ same numbers. ``finalize`` returns Octo's ``dataset_statistics.json`` keys (``ac
 Quantiles are exact: every action/proprio value is kept (4 bytes x (A + P) per transition, about
 0.1% of a dataset's size) and ``numpy.quantile`` with linear interpolation, Octo's own method,
 runs over all of them. Mean/std are float64 over the same values (population std, ddof 0).
+
+Any finite data gives finite, JSON-safe numbers: constant, nearly-constant (a few float32 ULPs
+apart), huge (+-3.4e38) or tiny (subnormal) dimensions included (see ``_histogram`` for the bin
+range rule). A NaN or Inf value is refused with a ValueError naming the field and dimensions.
 """
 
 from __future__ import annotations
@@ -73,8 +77,9 @@ class StatsAccumulator:
     def compact(self) -> StatsAccumulator:
         """Concatenate the per-episode arrays into one chunk each (smaller to pickle)."""
         if len(self.actions) > 1:
-            self.actions = [np.concatenate(self.actions)]
-            self.proprios = [np.concatenate(self.proprios)]
+            action, proprio = _concatenate(self.actions), _concatenate(self.proprios)
+            self.actions = [] if action is None else [action]
+            self.proprios = [] if proprio is None else [proprio]
         return self
 
     def finalize(self) -> dict[str, Any]:
@@ -85,11 +90,13 @@ class StatsAccumulator:
             "num_skipped": self.num_skipped,
             "num_filtered": self.num_filtered,
         }
-        if n_traj == 0:
+        action = _concatenate(self.actions)
+        proprio = _concatenate(self.proprios)
+        if action is None:  # no episodes, or only 0-step ones
             out.update({"num_transitions": 0})
             return out
-        action = np.concatenate(self.actions)
-        proprio = np.concatenate(self.proprios)
+        _check_finite("action", action)
+        _check_finite("proprio", proprio)
         out["num_transitions"] = int(len(action))
         out["action"] = _moments(action)
         out["proprio"] = _moments(proprio)
@@ -130,17 +137,36 @@ class StatsAccumulator:
         return out
 
 
+def _concatenate(chunks: list[np.ndarray]) -> np.ndarray | None:
+    """The chunks stacked; empty ones (a 0-step episode, even one given as a flat ``[]``) are
+    left out so they cannot break the stacking. None when there is nothing to stack."""
+    chunks = [c for c in chunks if len(c)]
+    return np.concatenate(chunks) if chunks else None
+
+
+def _check_finite(field: str, x: np.ndarray) -> None:
+    bad = ~np.isfinite(x).all(axis=0)
+    if bad.any():
+        raise ValueError(
+            f"statistics: {field} has NaN or Inf values (or values beyond float32 range) in "
+            f"dimension(s) {np.flatnonzero(bad).tolist()}"
+        )
+
+
 def _moments(x: np.ndarray) -> dict[str, list[float]]:
-    """Per-dimension moments of x [N, D]. Quantiles are written twice: Octo's report and configs
-    say q01/q99, its code (get_dataset_statistics, BOUNDS normalization) reads p01/p99."""
+    """Per-dimension moments of x [N, D] (N >= 1, finite). Quantiles are written twice: Octo's
+    report and configs say q01/q99, its code (get_dataset_statistics, BOUNDS normalization) reads
+    p01/p99. Mean and quantiles are clipped to [min, max] (a no-op but for float64 rounding), so
+    that bound holds for any data; float64 holds the squares of float32's extremes (~1e77)."""
     x64 = x.astype(np.float64)
-    q01 = np.quantile(x64, 0.01, axis=0, method="linear").tolist()
-    q99 = np.quantile(x64, 0.99, axis=0, method="linear").tolist()
+    lo, hi = x64.min(0), x64.max(0)
+    q01 = np.clip(np.quantile(x64, 0.01, axis=0, method="linear"), lo, hi).tolist()
+    q99 = np.clip(np.quantile(x64, 0.99, axis=0, method="linear"), lo, hi).tolist()
     return {
-        "mean": x64.mean(0).tolist(),
+        "mean": np.clip(x64.mean(0), lo, hi).tolist(),
         "std": x64.std(0).tolist(),
-        "min": x64.min(0).tolist(),
-        "max": x64.max(0).tolist(),
+        "min": lo.tolist(),
+        "max": hi.tolist(),
         "q01": q01,
         "q99": q99,
         "p01": q01,
@@ -149,11 +175,45 @@ def _moments(x: np.ndarray) -> dict[str, list[float]]:
 
 
 def _histogram(x: np.ndarray) -> dict[str, list[float]]:
+    """HIST_BINS equal-width bins over the values x (1-D, finite): edges strictly increasing,
+    counts summing to len(x), for any data.
+
+    The range rule:
+    1. the range is [min, max]; one narrower than 1e-12 (a constant) is widened to +-0.5;
+    2. the bins are what ``np.histogram`` computes in x's own dtype (float32 for actions and
+       proprio): ordinary data get exactly these numbers;
+    3. where that dtype cannot hold them -- its HIST_BINS + 1 edges over the range do not strictly
+       increase (values a few float32 ULPs apart; a constant above ~5e5, whose +-0.5 is under 30
+       float32 ULPs) or the range's width overflows it (-3.4e38..3.4e38) -- edges and counts are
+       computed in float64 instead (float32 data never overflow it), the range first widened
+       symmetrically about its centre to at least HIST_BINS * 256 float64 ULPs of the data's
+       magnitude, so every bin is >= 128 ULPs wide at its edges (only a constant above ~6e11,
+       where +-0.5 is too narrow even for float64, is widened).
+    """
     lo, hi = float(np.min(x)), float(np.max(x))
     if hi - lo < 1e-12:
         lo, hi = lo - 0.5, hi + 0.5
-    counts, edges = np.histogram(x, bins=HIST_BINS, range=(lo, hi))
+    if _bins_fit(lo, hi, x.dtype):
+        counts, edges = np.histogram(x, bins=HIST_BINS, range=(lo, hi))
+    else:
+        min_width = HIST_BINS * 256 * float(np.spacing(max(abs(lo), abs(hi))))
+        if hi - lo < min_width:
+            mid = lo + (hi - lo) / 2
+            lo, hi = min(lo, mid - min_width / 2), max(hi, mid + min_width / 2)
+        counts, edges = np.histogram(x.astype(np.float64), bins=HIST_BINS, range=(lo, hi))
     return {"edges": edges.tolist(), "counts": counts.tolist()}
+
+
+def _bins_fit(lo: float, hi: float, dtype: np.dtype) -> bool:
+    """Whether np.histogram's HIST_BINS bins over [lo, hi] are well formed in the dtype it bins
+    ``dtype`` data in: the width hi - lo does not overflow it and the edges, computed as numpy
+    computes them, strictly increase (numpy raises "Too many bins" otherwise)."""
+    dt = np.dtype(dtype) if np.issubdtype(dtype, np.floating) else np.dtype(np.float64)
+    with np.errstate(over="ignore"):
+        if not np.isfinite(dt.type(hi) - dt.type(lo)):
+            return False
+    edges = np.linspace(lo, hi, HIST_BINS + 1, endpoint=True, dtype=dt)
+    return bool(np.all(edges[:-1] < edges[1:]))
 
 
 def _gripper_distribution(g: np.ndarray) -> dict[str, Any]:
