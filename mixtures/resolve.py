@@ -10,11 +10,11 @@ coverage. Datasets the curation rules or filters exclude are listed with the rea
 from __future__ import annotations
 
 import dataclasses
-import os
 from typing import Any
 
 from mixtures.mixture import Mixture
 from oxe_pipeline import stats
+from oxe_pipeline.core import files
 from oxe_pipeline.io import catalog, rlds
 from standardizers import registry
 from standardizers.spec import Rejection, Standardizer
@@ -81,17 +81,17 @@ class Resolution:
 
 def find_in_data_dir(data_dir: str, name: str) -> str | None:
     """DATA_DIR/NAME/VERSION of the newest finished version, or None."""
-    base = os.path.join(data_dir, name)
-    if not os.path.isdir(base):
+    base = files.join(data_dir, name)
+    if not files.isdir(base):
         return None
     versions = [
         v
-        for v in os.listdir(base)
-        if not v.startswith(".") and os.path.exists(os.path.join(base, v, "dataset_info.json"))
+        for v in files.listdir(base)
+        if not v.startswith(".") and rlds.is_published(files.join(base, v))
     ]
     if not versions:
         return None
-    return os.path.join(base, max(versions, key=_version_key))
+    return files.join(base, max(versions, key=_version_key))
 
 
 def _version_key(v: str):

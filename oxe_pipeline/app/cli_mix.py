@@ -21,8 +21,7 @@ def mix():
 @click.option(
     "--data-dir",
     required=True,
-    type=click.Path(exists=True, file_okay=False),
-    help="Where the standardized datasets are.",
+    help="Where the standardized datasets are: a folder, gs://BUCKET/PREFIX or s3://BUCKET/PREFIX.",
 )
 @click.option(
     "--out",

@@ -8,7 +8,6 @@ dataset metadata and the conversion record."""
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -65,6 +64,7 @@ def finalize(run: FinishedRun) -> Tally:
     write_metadata(run, tally)
     write_conversion_record(run, tally)
     write_reports(run, tally)
+    write_record_index(run)
     write_statistics(run, tally)
     staging.remove_working_files(run.staging_dir)
     staging.publish(run.staging_dir, run.final, overwrite=run.options.overwrite)
@@ -137,7 +137,7 @@ def write_conversion_record(run: FinishedRun, tally: Tally) -> None:
     std, source, layout = run.std, run.source, run.layout
     num_filtered = tally.num_filtered
     conversion = {
-        "source_path": os.path.abspath(source.path),
+        "source_path": files.absolute(source.path),
         "source_name": source.name,
         "source_version": source.version,
         "standardizer": std.name,
@@ -163,7 +163,7 @@ def write_conversion_record(run: FinishedRun, tally: Tally) -> None:
         "schema_version": schema.SCHEMA_VERSION,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    files.write_json_atomically(os.path.join(run.staging_dir, schema.CONVERSION_FILE), conversion)
+    files.write_json_atomically(files.join(run.staging_dir, schema.CONVERSION_FILE), conversion)
 
 
 def write_reports(run: FinishedRun, tally: Tally) -> None:
@@ -171,7 +171,7 @@ def write_reports(run: FinishedRun, tally: Tally) -> None:
     num_filtered = tally.num_filtered
     if num_filtered:
         files.write_json_atomically(
-            os.path.join(run.staging_dir, schema.FILTERED_EPISODES_FILE),
+            files.join(run.staging_dir, schema.FILTERED_EPISODES_FILE),
             {
                 "dataset": run.std.name,
                 "field": run.std.keep_episode_if,
@@ -181,9 +181,20 @@ def write_reports(run: FinishedRun, tally: Tally) -> None:
         )
     if tally.skipped:
         files.write_json_atomically(
-            os.path.join(run.staging_dir, schema.BAD_EPISODES_FILE),
+            files.join(run.staging_dir, schema.BAD_EPISODES_FILE),
             {"dataset": run.std.name, "num_skipped": len(tally.skipped), "episodes": tally.skipped},
         )
+
+
+def write_record_index(run: FinishedRun) -> None:
+    """Write the record index (schema.RECORD_INDEX_FILE): every shard's record offsets and
+    lengths, so a reader reaches any episode with one ranged read and never scans a shard."""
+    index = {
+        m["shard"]: {"num_bytes": m["num_bytes"], "records": m["record_offsets"]}
+        for m in run.markers
+        if "record_offsets" in m
+    }
+    files.write_json_atomically(files.join(run.staging_dir, schema.RECORD_INDEX_FILE), index)
 
 
 def write_statistics(run: FinishedRun, tally: Tally) -> None:
@@ -194,13 +205,13 @@ def write_statistics(run: FinishedRun, tally: Tally) -> None:
     for split in tally.split_shards:
         path = split_stats_path(staging_dir, split)
         per_split[split] = (
-            load_accumulator(path) if os.path.exists(path) else stats.StatsAccumulator()
+            load_accumulator(path) if files.exists(path) else stats.StatsAccumulator()
         )
     doc = stats.statistics_document(per_split, staging_dir)
     known = {
         m["shard"]: {
             "size": m["num_bytes"],
-            "mtime": os.stat(os.path.join(staging_dir, m["shard"])).st_mtime_ns,
+            "mtime": files.change_token(files.join(staging_dir, m["shard"])),
             "sha256": m["sha256"],
         }
         for m in run.markers

@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 from typing import Any
 
 from oxe_pipeline.core import files, schema
@@ -93,9 +92,9 @@ def run_fingerprint(
     layout, the output-affecting options, and the source's metadata and shard sizes."""
     source_meta = {}
     for name in ("dataset_info.json", "features.json"):
-        source_meta[name] = files.file_sha256(os.path.join(source.path, name))
+        source_meta[name] = files.file_sha256(files.join(source.path, name))
     shards = {
-        split: [(os.path.basename(s.path), os.path.getsize(s.path)) for s in refs]
+        split: [(files.basename(s.path), files.size(s.path)) for s in refs]
         for split, refs in source.shards.items()
     }
     payload = {

@@ -19,7 +19,6 @@ options, output layout and run fingerprint), ``units`` (plan, run one, done mark
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 
 from oxe_pipeline.convert import staging
@@ -124,7 +123,7 @@ def _open_validated_source(std: Standardizer, source_path: str) -> rlds.SourceDa
 
 def _check_existing_output(final: str, name: str, overwrite: bool) -> None:
     """Refuse an existing output, unless ``overwrite`` and it is a conversion of ``name``."""
-    if not os.path.exists(final):
+    if not staging.output_exists(final):
         return
     holds = staging.describe_existing(final)
     if not overwrite:

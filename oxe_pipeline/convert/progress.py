@@ -3,16 +3,16 @@ markers and progress counters report, so it works for any runner whose workers s
 
 from __future__ import annotations
 
-import os
 import threading
 
 from oxe_pipeline.convert.staging import MARKER_SUFFIX, PROGRESS_SUFFIX
 from oxe_pipeline.core import files
+from oxe_pipeline.core.errors import StorageError
 
 
 class StagingProgress:
     """A tqdm bar of ``total`` episodes (``already`` of them done before this run), refreshed
-    every half second from ``staging_dir`` while the block runs; does nothing unless ``enabled``."""
+    every half second (two on an object store) from ``staging_dir`` while the block runs; does nothing unless ``enabled``."""
 
     def __init__(self, staging_dir: str, total: int, already: int, enabled: bool, label: str):
         self.staging_dir = staging_dir
@@ -23,18 +23,22 @@ class StagingProgress:
         self._stop = threading.Event()
         self._thread = None
         self._bar = None
+        self._done: dict[str, int] = {}
+        # listing an object store is a request: refresh less often there
+        self._interval = 2.0 if files.is_url(staging_dir) else 0.5
 
     def _count(self) -> int:
         n = 0
-        for name in os.listdir(self.staging_dir):
-            path = os.path.join(self.staging_dir, name)
+        for name in files.listdir(self.staging_dir):
+            path = files.join(self.staging_dir, name)
             try:
                 if name.endswith(MARKER_SUFFIX):
-                    n += files.read_json(path)["episodes_read"]
+                    if name not in self._done:  # a marker never changes: read it once
+                        self._done[name] = files.read_json(path)["episodes_read"]
+                    n += self._done[name]
                 elif name.endswith(PROGRESS_SUFFIX):
-                    with open(path) as f:
-                        n += int(f.read() or 0)
-            except (OSError, ValueError, KeyError):
+                    n += int(files.read_bytes(path) or 0)
+            except (OSError, ValueError, KeyError, StorageError):
                 continue
         return n
 
@@ -54,7 +58,7 @@ class StagingProgress:
         return self
 
     def _run(self) -> None:
-        while not self._stop.wait(0.5):
+        while not self._stop.wait(self._interval):
             self._update()
 
     def _update(self) -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import errno
-import os
 import pickle
 from typing import Any
 
@@ -24,7 +23,7 @@ from oxe_pipeline.convert.staging import (
     STATS_SUFFIX,
 )
 from oxe_pipeline.core import files
-from oxe_pipeline.core.errors import EpisodeError, OutputError
+from oxe_pipeline.core.errors import EpisodeError, OutputError, StorageError
 from oxe_pipeline.io import rlds, tfrecord
 
 
@@ -76,12 +75,12 @@ def plan_units(
 
 
 def _stats_path(staging_dir: str, shard_name: str) -> str:
-    return os.path.join(staging_dir, f"{shard_name}{STATS_SUFFIX}")
+    return files.join(staging_dir, f"{shard_name}{STATS_SUFFIX}")
 
 
 def split_stats_path(staging_dir: str, split: str) -> str:
     """Where a split's merged statistics accumulator is kept in the staging folder."""
-    return os.path.join(staging_dir, f"split-{split}{STATS_SUFFIX}")
+    return files.join(staging_dir, f"split-{split}{STATS_SUFFIX}")
 
 
 def save_accumulator(path: str, acc: stats.StatsAccumulator) -> None:
@@ -91,8 +90,7 @@ def save_accumulator(path: str, acc: stats.StatsAccumulator) -> None:
 
 def load_accumulator(path: str) -> stats.StatsAccumulator:
     """The statistics accumulator pickled at ``path``."""
-    with open(path, "rb") as f:
-        return pickle.load(f)
+    return pickle.loads(files.read_bytes(path))
 
 
 def unit_statistics(
@@ -103,11 +101,11 @@ def unit_statistics(
 
 
 def _marker_path(staging_dir: str, shard_name: str) -> str:
-    return os.path.join(staging_dir, f"{shard_name}{MARKER_SUFFIX}")
+    return files.join(staging_dir, f"{shard_name}{MARKER_SUFFIX}")
 
 
 def _progress_path(staging_dir: str, shard_name: str) -> str:
-    return os.path.join(staging_dir, f"{shard_name}{PROGRESS_SUFFIX}")
+    return files.join(staging_dir, f"{shard_name}{PROGRESS_SUFFIX}")
 
 
 def convert_unit(
@@ -121,14 +119,14 @@ def convert_unit(
     done = load_marker(staging_dir, shard_name, fingerprint)
     if done is not None:
         return done
-    progress = _progress_path(staging_dir, shard_name)
+    # progress counters are local files only: on an object store each would be a request per episode
+    progress = None if files.is_url(staging_dir) else _progress_path(staging_dir, shard_name)
     try:
         tally = _convert_episodes(converter, unit, progress)
     except EpisodeError as exc:
-        files.write_json_atomically(os.path.join(staging_dir, FAILURE_FILE), exc.as_record())
+        files.write_json_atomically(files.join(staging_dir, FAILURE_FILE), exc.as_record())
         raise
-    path = os.path.join(staging_dir, shard_name)
-    num_bytes = _write_shard(converter.std.name, unit, staging_dir, shard_name, tally)
+    shard = _write_shard(converter.std.name, unit, staging_dir, shard_name, tally)
     marker = {
         "fingerprint": fingerprint,
         "shard": shard_name,
@@ -136,16 +134,17 @@ def convert_unit(
         "out_index": unit.out_index,
         "num_examples": len(tally.records),
         "num_steps": tally.steps,
-        "num_bytes": num_bytes,
-        "sha256": files.file_sha256(path),
+        "num_bytes": shard.num_bytes,
+        "sha256": shard.sha256,
+        "record_offsets": [list(o) for o in shard.offsets],
         "episodes_read": unit.num_episodes,
         "skipped": tally.skipped,
         "filtered": tally.filtered,
         "warnings": tally.warnings,
     }
     files.write_json_atomically(_marker_path(staging_dir, shard_name), marker)
-    if os.path.exists(progress):
-        os.remove(progress)
+    if progress is not None:
+        files.remove(progress)
     return marker
 
 
@@ -200,35 +199,38 @@ def _convert_episodes(converter: EpisodeConverter, unit: WorkUnit, progress: str
                 raise
             tally.skipped.append(exc.as_record())
             tally.acc.num_skipped += 1
-        _write_text(progress, str(offset + 1))
+        if progress is not None:
+            _write_text(progress, str(offset + 1))
     return tally
 
 
 def _write_shard(
     dataset: str, unit: WorkUnit, staging_dir: str, shard_name: str, tally: _UnitTally
-) -> int:
-    """Write the unit's shard and statistics into ``staging_dir``; out: the shard's size in bytes.
+) -> tfrecord.ShardFile:
+    """Write the unit's shard and statistics into ``staging_dir``; out: the shard's size, hash
+    and record offsets.
 
     A failed write (a full disk) is reported in the failure file and raised as OutputError."""
     try:
-        path = os.path.join(staging_dir, shard_name)
-        num_bytes = rlds.write_records_atomically(path, tally.records)
+        shard = rlds.write_shard(files.join(staging_dir, shard_name), tally.records)
         save_accumulator(_stats_path(staging_dir, shard_name), tally.acc.compact())
-    except OSError as exc:
+    except (OSError, StorageError) as exc:
         failure = _output_failure(exc, dataset, unit, staging_dir, shard_name)
         _try_write_failure(staging_dir, failure)
         raise OutputError(failure["reason"]) from None
-    return num_bytes
+    return shard
 
 
 def _output_failure(
-    exc: OSError, dataset: str, unit: WorkUnit, staging_dir: str, shard_name: str
+    exc: OSError | StorageError, dataset: str, unit: WorkUnit, staging_dir: str, shard_name: str
 ) -> dict[str, Any]:
-    reason = (
-        "no space left on device"
-        if exc.errno in (errno.ENOSPC, errno.EDQUOT)
-        else f"cannot write: {exc.strerror or exc}"
-    )
+    """The failure record of a shard that could not be written (a full disk, a denied bucket)."""
+    if isinstance(exc, StorageError):
+        reason = str(exc)
+    elif exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        reason = "no space left on device"
+    else:
+        reason = f"cannot write: {exc.strerror or exc}"
     episodes = f"{unit.split_offset + unit.start}-{unit.split_offset + unit.stop - 1}"
     return {
         "dataset": dataset,
@@ -246,7 +248,7 @@ def _records_with_location(converter: EpisodeConverter, unit: WorkUnit, skip: bo
     whose data fails its CRC is skipped alone; after a truncation or a broken length header
     nothing more can be found, so every remaining episode of the unit is reported lost)."""
     where = dict(dataset=converter.std.name, split=unit.split, field="record")
-    shard = os.path.basename(unit.source_shard)
+    shard = files.basename(unit.source_shard)
     seen = 0
     try:
         for record in rlds.read_records(
@@ -280,8 +282,8 @@ def _records_with_location(converter: EpisodeConverter, unit: WorkUnit, skip: bo
 
 def _try_write_failure(staging_dir: str, failure: dict) -> None:
     try:
-        files.write_json_atomically(os.path.join(staging_dir, FAILURE_FILE), failure)
-    except OSError:
+        files.write_json_atomically(files.join(staging_dir, FAILURE_FILE), failure)
+    except (OSError, StorageError):
         pass  # the disk is full: the error still reaches the user through the exception
 
 
@@ -289,18 +291,18 @@ def load_marker(staging_dir: str, shard_name: str, fingerprint: str) -> dict | N
     """The done marker of a unit if it is valid for this run (same fingerprint, shard present
     with the recorded size), else None."""
     path = _marker_path(staging_dir, shard_name)
-    if not os.path.exists(path):
+    if not files.exists(path):
         return None
     try:
         marker = files.read_json(path)
     except ValueError:
         return None
-    shard = os.path.join(staging_dir, shard_name)
-    if marker.get("fingerprint") != fingerprint or not os.path.exists(shard):
+    shard = files.join(staging_dir, shard_name)
+    if marker.get("fingerprint") != fingerprint or not files.exists(shard):
         return None
-    if not os.path.exists(_stats_path(staging_dir, shard_name)):
+    if not files.exists(_stats_path(staging_dir, shard_name)):
         return None
-    if os.path.getsize(shard) != marker.get("num_bytes"):
+    if files.size(shard) != marker.get("num_bytes"):
         return None
     return marker
 

@@ -72,3 +72,8 @@ class UnknownDatasetError(OxeError):
 
 class RejectedDatasetError(OxeError):
     """A dataset the registry knows and deliberately does not standardize, with the reason."""
+
+
+class StorageError(OxeError):
+    """A file or object cannot be read or written: missing bucket or object, no credentials,
+    permission denied, or a transient error that outlasted the retries. Names the object."""

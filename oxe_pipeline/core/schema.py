@@ -38,6 +38,9 @@ def as_text(value: Any, errors: str = "strict") -> str:
 CONVERSION_FILE = "oxe_conversion.json"  # how it was made: source, standardizer, options, counts
 BAD_EPISODES_FILE = "bad_episodes.json"  # --on-bad-episode skip: what was skipped and why
 FILTERED_EPISODES_FILE = "filtered_episodes.json"  # episodes a standardizer's filter left out
+RECORD_INDEX_FILE = "record_index.json"  # every shard's (record offset, length): random access
+# on an object store, written last: a dataset prefix without it is not (yet) a dataset
+COMMIT_FILE = "oxe_complete.json"
 
 SCHEMA_VERSION = "1.0.0"
 

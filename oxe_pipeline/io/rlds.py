@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
+import tempfile
 from collections.abc import Iterator
 from typing import Any
 
@@ -103,51 +105,63 @@ def _leaf_specs(feature, prefix: str) -> dict[str, FeatureSpec]:
     return {prefix: FeatureSpec(prefix, type(feature).__name__, dtype, shape, encoding)}
 
 
+METADATA_FILES = ("dataset_info.json", "features.json")
+
+
 def open_source(path: str) -> SourceDataset:
-    """Open a TFDS dataset directory (the folder with dataset_info.json).
+    """Open a TFDS dataset directory (the folder with dataset_info.json): a local path or a
+    gs:// / s3:// URL (its metadata is read through a local copy; shards stay where they are).
 
     Raises SourceError naming what is missing when ``path`` is not such a directory.
     """
-    import tensorflow_datasets as tfds
-
     path = os.fspath(path)
-    if not os.path.isdir(path):
+    if not files.isdir(path):
+        files.check_bucket(path)
         raise SourceError(f"source {path!r} is not a directory")
-    missing = [
-        f
-        for f in ("dataset_info.json", "features.json")
-        if not os.path.exists(os.path.join(path, f))
-    ]
+    missing = [f for f in METADATA_FILES if not files.exists(files.join(path, f))]
     if missing:
         hint = ""
-        subdirs = sorted(d for d in os.listdir(path) if os.path.isdir(os.path.join(path, d)))
+        subdirs = [d for d in files.listdir(path) if files.isdir(files.join(path, d))]
         if subdirs:
-            hint = f" (it holds {', '.join(subdirs[:5])}: pass the version folder, e.g. {os.path.join(path, subdirs[-1])})"
+            hint = f" (it holds {', '.join(subdirs[:5])}: pass the version folder, e.g. {files.join(path, subdirs[-1])})"
         raise SourceError(
             f"source {path!r} is not a TFDS dataset directory: no {' or '.join(missing)}{hint}"
         )
-    try:
-        builder = tfds.builder_from_directory(path)
-        info = builder.info
-    except Exception as exc:  # TFDS raises many kinds here
-        raise SourceError(f"source {path!r}: TFDS cannot read its metadata: {exc}") from exc
+    with files.local_copies([files.join(path, f) for f in METADATA_FILES]) as local:
+        info = _read_info(path, os.path.dirname(local[0]))
     file_format = info.file_format.value if info.file_format else TFRECORD
     if file_format != TFRECORD:
         raise SourceError(
             f"source {path!r} is stored as {file_format}; only tfrecord sources are supported"
         )
-    shards: dict[str, list[ShardRef]] = {}
-    for split_name, split in info.splits.items():
-        paths = [os.fspath(p) for p in split.filepaths]
-        refs = []
-        for i, (p, n) in enumerate(zip(paths, split.shard_lengths, strict=True)):
-            if not os.path.exists(p):
-                raise SourceError(f"source {path!r}, split {split_name!r}: shard {p} is missing")
-            refs.append(ShardRef(split_name, i, p, int(n)))
-        shards[split_name] = refs
+    shards = {name: _split_shards(path, name, split) for name, split in info.splits.items()}
     if not shards:
         raise SourceError(f"source {path!r} declares no splits in dataset_info.json")
     return SourceDataset(path, info.name, str(info.version), info.features, shards, file_format)
+
+
+def _read_info(path: str, local_dir: str):
+    """TFDS's DatasetInfo of the dataset at ``path``, read from the metadata in ``local_dir``."""
+    import tensorflow_datasets as tfds
+
+    try:
+        return tfds.builder_from_directory(local_dir).info
+    except Exception as exc:  # TFDS raises many kinds here
+        raise SourceError(f"source {path!r}: TFDS cannot read its metadata: {exc}") from exc
+
+
+def _split_shards(path: str, split_name: str, split) -> list[ShardRef]:
+    """The shards of one split, located under ``path`` (checked to exist)."""
+    names = [os.path.basename(os.fspath(p)) for p in split.filepaths]
+    present = set(files.listdir(path))
+    refs = []
+    for i, (name, n) in enumerate(zip(names, split.shard_lengths, strict=True)):
+        if name not in present:
+            raise SourceError(
+                f"source {path!r}, split {split_name!r}: shard {files.join(path, name)} is missing"
+            )
+        refs.append(ShardRef(split_name, i, files.join(path, name), int(n)))
+    return refs
 
 
 def iter_episodes(
@@ -256,7 +270,31 @@ def write_records_atomically(path: str, records) -> int:
     return tfrecord.write_records_atomically(path, records)
 
 
-def write_dataset_metadata(
+def write_shard(path: str, records) -> tfrecord.ShardFile:
+    """Write one output shard all-or-nothing; out: its size, sha256 and record offsets."""
+    return tfrecord.write_shard(path, records)
+
+
+def write_dataset_metadata(directory: str, **metadata) -> None:
+    """Write dataset_info.json and features.json for shards already in ``directory`` (a local
+    folder, or a URL: written locally by TFDS, then uploaded as whole objects).
+
+    metadata: name, version, features, split_shards (split -> [(num_examples, num_bytes) per
+    shard, in shard order]), description, and optionally citation, homepage.
+    """
+    if not files.is_url(directory):
+        _write_info(directory, **metadata)
+        return
+    local = tempfile.mkdtemp(prefix="oxe-metadata-")
+    try:
+        _write_info(local, **metadata)
+        for name in sorted(os.listdir(local)):
+            files.copy(os.path.join(local, name), files.join(directory, name))
+    finally:
+        shutil.rmtree(local, ignore_errors=True)
+
+
+def _write_info(
     directory: str,
     *,
     name: str,
@@ -267,10 +305,7 @@ def write_dataset_metadata(
     citation: str = "",
     homepage: str | None = None,
 ) -> None:
-    """Write dataset_info.json and features.json for shards already in ``directory``.
-
-    split_shards: split -> [(num_examples, num_bytes) per shard, in shard order].
-    """
+    """TFDS writes the metadata files of a dataset into a local ``directory``."""
     import tensorflow_datasets as tfds
     from tensorflow_datasets.core import naming
 
@@ -306,7 +341,40 @@ def write_dataset_metadata(
     info.write_to_directory(directory)
 
 
+def is_published(path: str) -> bool:
+    """Whether ``path`` holds a finished standardized dataset: its TFDS metadata, and on an
+    object store also the commit marker publishing writes last (schema.COMMIT_FILE)."""
+    if files.is_url(path):
+        return files.exists(files.join(path, schema.COMMIT_FILE))
+    return os.path.exists(os.path.join(path, "dataset_info.json"))
+
+
+def read_record_index(path: str) -> dict[str, list[tuple[int, int]]]:
+    """Shard name -> [(record data offset, length)] from a dataset's record index
+    (schema.RECORD_INDEX_FILE, written at conversion). A shard the index does not cover, or
+    covers for another size (a rewritten shard), is left out: ``shard_records`` scans those."""
+    index = files.join(path, schema.RECORD_INDEX_FILE)
+    if not files.exists(index):
+        return {}
+    sizes = {name: size for name, (size, _) in files.entries(path).items()}
+    out = {}
+    for shard, entry in files.read_json(index).items():
+        records = [(int(o), int(n)) for o, n in entry["records"]]
+        if sizes.get(shard) == entry["num_bytes"] == sum(16 + n for _, n in records):
+            out[shard] = records
+    return out
+
+
+def shard_records(
+    shard_path: str, index: dict[str, list[tuple[int, int]]]
+) -> list[tuple[int, int]]:
+    """(data offset, length) of every record of one shard: from the record index when it covers
+    the shard, else by reading the shard's record headers."""
+    known = index.get(files.basename(shard_path))
+    return known if known is not None else tfrecord.record_offsets(shard_path)
+
+
 def read_conversion(dataset_dir: str) -> dict[str, Any]:
     """The ``oxe_conversion.json`` record of a standardized dataset ({} when it has none)."""
-    path = os.path.join(dataset_dir, schema.CONVERSION_FILE)
-    return files.read_json(path) if os.path.exists(path) else {}
+    path = files.join(dataset_dir, schema.CONVERSION_FILE)
+    return files.read_json(path) if files.exists(path) else {}

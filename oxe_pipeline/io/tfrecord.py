@@ -7,6 +7,8 @@ machine class), so conversion, statistics and the CLI start fast. CRCs come from
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import os
 import struct
 from collections.abc import Iterable, Iterator
@@ -57,7 +59,8 @@ def read_records(
     Raises CorruptRecordError naming the record index on a CRC mismatch or a truncated file;
     with ``skip_corrupt``, a record whose data alone is corrupt is yielded as ``CorruptRecord``
     instead (a bad length header or a truncation still raises: nothing after it can be found)."""
-    with open(path, "rb") as f:
+    with files.open_read(path) as f:
+        size = files.size(path)
         index = 0
         while stop is None or index < stop:
             header = f.read(12)
@@ -73,7 +76,7 @@ def read_records(
                 raise CorruptRecordError(path, index, "length CRC mismatch (corrupt shard)")
             if index < start:
                 f.seek(length + 4, os.SEEK_CUR)
-                if f.tell() > os.fstat(f.fileno()).st_size:
+                if f.tell() > size:
                     raise CorruptRecordError(
                         path, index, "file ends inside a record (truncated shard)"
                     )
@@ -96,8 +99,8 @@ def read_records(
 def count_records(path: str) -> int:
     """Number of records in a TFRecord file (reads headers only; no CRC check)."""
     n, pos = 0, 0
-    with open(path, "rb") as f:
-        size = os.fstat(f.fileno()).st_size
+    size = files.size(path)
+    with files.open_read(path) as f:
         while pos < size:
             f.seek(pos)
             (length,) = struct.unpack("<Q", f.read(8))
@@ -114,21 +117,43 @@ def encode_record(data: bytes) -> bytes:
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class ShardFile:
+    """A written shard: its size, sha256 and each record's (data offset, data length)."""
+
+    num_bytes: int
+    sha256: str
+    offsets: list[tuple[int, int]]
+
+
+def write_shard(path: str, records: Iterable[bytes]) -> ShardFile:
+    """Write records to ``path`` all-or-nothing (``files.atomic_output``), hashing and indexing
+    them on the way, so nothing needs reading back (from an object store, say)."""
+    digest = hashlib.sha256()
+    offsets: list[tuple[int, int]] = []
+    pos = 0
+    with files.atomic_output(path) as f:
+        for record in records:
+            framed = encode_record(record)
+            f.write(framed)
+            digest.update(framed)
+            offsets.append((pos + 12, len(record)))
+            pos += len(framed)
+    return ShardFile(pos, digest.hexdigest(), offsets)
+
+
 def write_records_atomically(path: str, records: Iterable[bytes]) -> int:
     """Write records to ``path`` through a temporary file, fsync and rename; return the size.
 
     A crash (or a full disk) leaves no file under ``path``; the temporary file is removed."""
-    with files.atomic_output(path) as f:
-        for record in records:
-            f.write(encode_record(record))
-    return os.path.getsize(path)
+    return write_shard(path, records).num_bytes
 
 
 def record_offsets(path: str) -> list[tuple[int, int]]:
     """(data offset, data length) of every record, from the headers alone (for random access)."""
     out, pos = [], 0
-    with open(path, "rb") as f:
-        size = os.fstat(f.fileno()).st_size
+    size = files.size(path)
+    with files.open_read(path) as f:
         while pos < size:
             f.seek(pos)
             header = f.read(12)
@@ -151,7 +176,18 @@ def record_offsets(path: str) -> list[tuple[int, int]]:
 def read_record_at(f, offset: int, length: int, *, path: str = "?", index: int = -1) -> bytes:
     """One record's data from an open file at a known offset, CRC-checked."""
     f.seek(offset)
-    data = f.read(length + 4)
+    return check_record(f.read(length + 4), length, path=path, index=index)
+
+
+def read_record_range(path: str, offset: int, length: int, *, index: int = -1) -> bytes:
+    """One record's data by a single ranged read of its bytes and CRC (``offset``, ``length``
+    from ``record_offsets`` or a record index), CRC-checked: the stream's random access, which
+    stays one request per episode on an object store."""
+    return check_record(files.read_range(path, offset, length + 4), length, path=path, index=index)
+
+
+def check_record(data: bytes, length: int, *, path: str = "?", index: int = -1) -> bytes:
+    """A record's ``length`` data bytes followed by its 4-byte masked CRC -> the data, checked."""
     if len(data) < length + 4:
         raise CorruptRecordError(path, index, "file ends inside a record (truncated shard)")
     if masked_crc(data[:length]) != struct.unpack("<I", data[length:])[0]:

@@ -12,6 +12,7 @@ import time
 from typing import Any
 
 from oxe_pipeline.core import files, schema
+from oxe_pipeline.core.errors import StorageError
 from oxe_pipeline.io import rlds
 from oxe_pipeline.stats.accumulator import StatsAccumulator
 from standardizers import registry
@@ -41,8 +42,8 @@ def accumulate_split(path: str, split: str) -> StatsAccumulator:
         enc = meta.get("episode_metadata/action_encoding")
         if enc and not acc.action_encoding:
             acc.action_encoding = schema.as_text(enc)
-    bad = os.path.join(path, schema.BAD_EPISODES_FILE)
-    if os.path.exists(bad):
+    bad = files.join(path, schema.BAD_EPISODES_FILE)
+    if files.exists(bad):
         acc.num_skipped = sum(
             1 for e in files.read_json(bad)["episodes"] if e.get("split") == split
         )
@@ -58,7 +59,7 @@ _SHARD = re.compile(r".+\.tfrecord-\d{5}-of-\d{5}$")
 
 def shard_files(path: str) -> list[str]:
     """The shard file names of a TFDS dataset directory (``*.tfrecord-00000-of-00004``), sorted."""
-    return sorted(f for f in os.listdir(path) if _SHARD.match(f))
+    return sorted(f for f in files.listdir(path) if _SHARD.match(f))
 
 
 def current_standardizer_version(name: str | None) -> str | None:
@@ -78,19 +79,19 @@ def dataset_fingerprint(
     standardizer and version the data was written with, and the registry's current version of
     that standardizer. ``known`` (name -> {size, mtime, sha256}) lets unchanged shards (same size
     and mtime, as after a move) skip re-hashing. Returns (fingerprint, shard table)."""
-    info = files.read_json(os.path.join(path, "dataset_info.json"))
-    features = files.file_sha256(os.path.join(path, "features.json"))
+    info = files.read_json(files.join(path, "dataset_info.json"))
+    features = files.file_sha256(files.join(path, "features.json"))
     splits = [(s["name"], s.get("shardLengths")) for s in info.get("splits", [])]
     table = {}
-    for name in shard_files(path):
-        full = os.path.join(path, name)
-        st = os.stat(full)
+    listing = files.entries(path)  # size and change token of every file, in one listing
+    for name in sorted(n for n in listing if _SHARD.match(n)):
+        size, token = listing[name]
         prev = (known or {}).get(name)
-        if prev and prev.get("size") == st.st_size and prev.get("mtime") == st.st_mtime_ns:
+        if prev and prev.get("size") == size and prev.get("mtime") == token:
             sha = prev["sha256"]
         else:
-            sha = files.file_sha256(full)
-        table[name] = {"size": st.st_size, "mtime": st.st_mtime_ns, "sha256": sha}
+            sha = files.file_sha256(files.join(path, name))
+        table[name] = {"size": size, "mtime": token, "sha256": sha}
     conv = rlds.read_conversion(path)
     payload = {
         "features": features,
@@ -127,7 +128,7 @@ def statistics_document(per_split: dict[str, StatsAccumulator], path: str) -> di
     doc["splits"] = {
         s: {k: v for k, v in st.items() if k != "histograms"} for s, st in splits.items()
     }
-    doc["dataset"] = conv.get("standardizer") or os.path.basename(os.path.dirname(path))
+    doc["dataset"] = conv.get("standardizer") or files.basename(files.dirname(path))
     doc["standardizer"] = conv.get("standardizer")
     doc["standardizer_version"] = conv.get("standardizer_version")
     doc["computed"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
@@ -137,8 +138,8 @@ def statistics_document(per_split: dict[str, StatsAccumulator], path: str) -> di
 def write_statistics(path: str, doc: dict[str, Any], fingerprint: str, shard_table: dict) -> None:
     """Write dataset_statistics.json (atomically) and the per-dimension parquet table."""
     doc = dict(doc, fingerprint=fingerprint, shard_table=shard_table)
-    files.write_json_atomically(os.path.join(path, STATS_FILE), doc)
-    write_table(os.path.join(path, STATS_TABLE), doc)
+    files.write_json_atomically(files.join(path, STATS_FILE), doc)
+    write_table(files.join(path, STATS_TABLE), doc)
 
 
 def write_table(path: str, doc: dict[str, Any]) -> None:
@@ -178,9 +179,9 @@ def load_statistics(path: str, *, recompute: bool = False) -> tuple[dict[str, An
 
     Returns (statistics, from_cache). The cache (dataset_statistics.json next to the data) is used
     when its fingerprint matches the data's; otherwise the statistics are recomputed and written."""
-    cached_path = os.path.join(path, STATS_FILE)
+    cached_path = files.join(path, STATS_FILE)
     cached = None
-    if os.path.exists(cached_path) and not recompute:
+    if files.exists(cached_path) and not recompute:
         try:
             cached = files.read_json(cached_path)
         except ValueError:
@@ -198,12 +199,16 @@ def load_statistics(path: str, *, recompute: bool = False) -> tuple[dict[str, An
 def _try_write(path, doc, fingerprint, table) -> None:
     try:
         write_statistics(path, doc, fingerprint, table)
-    except OSError:
+    except (OSError, StorageError):
         pass  # a read-only dataset still gets its statistics, just not cached
 
 
 def find_datasets(path: str) -> list[str]:
-    """Standardized dataset directories at or below ``path`` (a dataset dir or a data dir)."""
+    """Standardized dataset directories at or below ``path`` (a dataset dir or a data dir). On an
+    object store only published ones (with their commit marker): a prefix without it is a
+    conversion still being published, or a crashed one, and is not a dataset yet."""
+    if files.is_url(path):
+        return files.walk_datasets(path, schema.COMMIT_FILE)
     if os.path.exists(os.path.join(path, "dataset_info.json")):
         return [path]
     found = []

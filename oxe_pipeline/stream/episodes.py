@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from oxe_pipeline.core import schema
+from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import OxeError
 from oxe_pipeline.io import rlds, tfrecord
 from oxe_pipeline.stream import trajectory
@@ -31,9 +31,10 @@ class EpisodeIndex:
         has_val = settings.val_split in source.shards and settings.val_split != split
         if role == "val" and has_val:
             split = settings.val_split
+        record_index = rlds.read_record_index(path)
         entries = []
         for shard in source.shards[split]:
-            for off, length in tfrecord.record_offsets(shard.path):
+            for off, length in rlds.shard_records(shard.path, record_index):
                 entries.append((shard.path, off, length))
         if not has_val:
             held = [i for i in range(len(entries)) if _held_out(i, settings.holdout_fraction)]
@@ -51,7 +52,11 @@ class EpisodeIndex:
         return len(self.entries)
 
     def read(self, i: int) -> dict[str, dict[str, Any]]:
+        """Episode ``i`` of this part, parsed (images still encoded): one ranged read of its
+        record on an object store, a seek in a file kept open locally."""
         path, off, length = self.entries[i]
+        if files.is_url(path):
+            return self.parser.parse(tfrecord.read_record_range(path, off, length, index=i))
         f = self._files.get(path)
         if f is None:
             f = self._files[path] = open(path, "rb")  # noqa: SIM115 (kept open for random access)

@@ -176,7 +176,7 @@ def _manifest_entry(d) -> dict[str, Any]:
     st = d.statistics
     return {
         "name": d.name,
-        "path": os.path.abspath(d.path),
+        "path": files.absolute(d.path),
         "fingerprint": d.fingerprint,
         "weight": d.share,
         "multiplier": d.multiplier,
@@ -216,7 +216,7 @@ def load_manifest(path: str, *, verify: bool = True) -> dict[str, Any]:
         )
     if verify:
         for d in manifest["datasets"]:
-            if not os.path.exists(os.path.join(d["path"], "dataset_info.json")):
+            if not rlds.is_published(d["path"]):
                 raise OxeError(f"manifest {path}: dataset {d['name']} is gone from {d['path']}")
             fp, _ = stats.dataset_fingerprint(d["path"], _shard_hint(d["path"]))
             if fp != d["fingerprint"]:
@@ -228,8 +228,8 @@ def load_manifest(path: str, *, verify: bool = True) -> dict[str, Any]:
 
 
 def _shard_hint(path: str):
-    cached = os.path.join(path, stats.STATS_FILE)
-    if os.path.exists(cached):
+    cached = files.join(path, stats.STATS_FILE)
+    if files.exists(cached):
         try:
             return files.read_json(cached).get("shard_table")
         except ValueError:
