@@ -400,7 +400,7 @@ from oxe_pipeline.app import cli
 from oxe_pipeline.io import rlds
 def no_space(path, records):
     raise OSError(errno.ENOSPC, "No space left on device", path)
-rlds.write_records_atomically = no_space  # the disk is full from the first shard on
+rlds.write_shard = no_space  # the disk is full from the first shard on
 sys.argv = ["oxe", *sys.argv[1:]]
 cli.main()
 """
