@@ -8,12 +8,17 @@ Standardizers (and user spec files) write their datasheet in it::
     concat(action/world_vector, zeros(3))        side by side
     quat_to_euler(action[3:7])                   (x, y, z, w) -> (roll, pitch, yaw)
     wrap(delta(observation/state[3:6]))          next-step difference, wrapped to [-pi, pi)
-    episode_metadata/success                     episode-level value, repeated per step
+    success                                      episode-level value, repeated per step
 
 Every expression evaluates to float64 [T, d] (``delta`` yields [T - 1, d]). ``width`` says d from
 the source's feature specs; ``refs`` lists the features an expression reads, so a standardizer
 is validated against a source before any work starts. ``invert`` writes a value back into raw
 arrays: the sample generator uses it to lay out canonical data in a dataset's raw format.
+
+A name that is not a step feature is an episode-level feature, found by ``episode_field`` in
+either layout a source may have: ``success`` reads kuka's top-level ``success`` as well as an
+RLDS-template dataset's ``episode_metadata/success`` (``episode_metadata/success`` is accepted too
+and finds the same two places).
 """
 
 from __future__ import annotations
@@ -36,9 +41,29 @@ class ExprError(ValueError):
     """A malformed expression, or one that does not fit the source's features."""
 
 
+# The group the RLDS builder template keeps a raw episode's features in; other sources keep them
+# at the top level of the episode, beside ``steps`` (kuka's ``success``, fractal's ``aspects/...``).
+EPISODE_GROUP = "episode_metadata"
+
+
+def episode_field_paths(name: str) -> tuple[str, str]:
+    """The two full flat paths an episode-level feature ``name`` can have in a raw episode, the
+    name as written first: ``success`` -> (``success``, ``episode_metadata/success``)."""
+    bare = name.removeprefix(EPISODE_GROUP + "/")
+    grouped = f"{EPISODE_GROUP}/{bare}"
+    return (name, grouped if name == bare else bare)
+
+
+def episode_field(name: str, available) -> str | None:
+    """The full path under which ``available`` (a source's episode specs or a parsed episode's
+    metadata, keyed by full path) holds episode-level feature ``name``, in either layout; None
+    when it has it in neither."""
+    return next((p for p in episode_field_paths(name) if p in available), None)
+
+
 @dataclasses.dataclass(frozen=True)
 class Ref:
-    """A step (or episode_metadata/...) feature, optionally sliced on its last axis."""
+    """A step (or episode-level) feature, optionally sliced on its last axis."""
 
     path: str
     start: int | None = None
@@ -124,7 +149,8 @@ Expr = Ref | Call
 
 
 class EvalContext:
-    """The raw episode an expression reads: flat step arrays [T, ...] and episode metadata."""
+    """The raw episode an expression reads: flat step arrays [T, ...] and episode metadata
+    (keyed by full path; a name that is no step feature is looked up there, either layout)."""
 
     def __init__(self, steps: dict[str, np.ndarray], metadata: dict[str, Any], length: int):
         self.steps = steps
@@ -132,15 +158,14 @@ class EvalContext:
         self.length = length
 
     def column(self, path: str) -> np.ndarray:
-        if path.startswith("episode_metadata/"):
-            if path not in self.metadata:
+        if path not in self.steps:
+            found = episode_field(path, self.metadata)
+            if found is None:
                 raise KeyError(path)
-            v = np.asarray(self.metadata[path])
+            v = np.asarray(self.metadata[found])
             return np.broadcast_to(
                 v.reshape(1, -1).astype(np.float64), (self.length, max(v.size, 1))
             )
-        if path not in self.steps:
-            raise KeyError(path)
         v = np.asarray(self.steps[path])
         if v.dtype == object or v.dtype.kind in "SU":
             raise ExprError(f"{path} holds strings, not numbers")
@@ -369,6 +394,16 @@ def _parse_slice(path, tokens, pos, text):
     if pos >= len(tokens) or tokens[pos] != ("op", "]"):
         raise ExprError(f"{text!r}: missing ']' after {path}")
     return ref, pos + 1
+
+
+def source_widths(step_specs: dict, episode_specs: dict) -> dict[str, int | None]:
+    """Feature widths by every name an expression may use: step paths, then episode features
+    under both names of ``episode_field_paths`` (a step feature wins a clash)."""
+    widths = {p: feature_width(s.shape) for p, s in step_specs.items()}
+    for path, spec in episode_specs.items():
+        for name in episode_field_paths(path):
+            widths.setdefault(name, feature_width(spec.shape))
+    return widths
 
 
 def feature_width(shape) -> int | None:

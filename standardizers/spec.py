@@ -103,8 +103,8 @@ class Standardizer:
     None (blank); drop_last_step: the last step has no successor (relabelling from state);
     subsample: keep every k-th step (e.g. 50 Hz ALOHA -> 10 Hz), applied before anything else;
     drop_first_step: the first step is not a real transition (e.g. an all-zero action);
-    keep_episode_if: a boolean episode-metadata field (e.g. ``episode_metadata/success``);
-    episodes where it is false are left out of the output and counted (``num_filtered``);
+    keep_episode_if: a boolean episode-level field by name (``success``: found top-level or under
+    ``episode_metadata/``); episodes where it is false are left out and counted (``num_filtered``);
     depth: role -> raw depth key, recorded for the datasheet (the standard schema carries no
     depth, as Octo's pretraining loads none); sources: where each convention comes from;
     notes: what a curator should know.
@@ -190,22 +190,25 @@ class Standardizer:
         dtype and shape. Raises SpecError naming the field; runs before any conversion work."""
         self.check_definition()
         if self.keep_episode_if:
-            spec = episode_specs.get(self.keep_episode_if)
+            spec = episode_specs.get(E.episode_field(self.keep_episode_if, episode_specs))
             if spec is None or spec.dtype != "bool":
-                found = "missing" if spec is None else f"{spec.dtype}, not bool"
+                tried = " and ".join(E.episode_field_paths(self.keep_episode_if))
+                found = f"{spec.dtype}, not bool" if spec else f"missing (tried {tried})"
                 raise SpecError(
                     f"{self.name}: keep_episode_if reads the episode field "
                     f"'{self.keep_episode_if}', which is {found}; pass --no-episode-filter to "
                     "keep every episode"
                 )
-        widths = {p: E.feature_width(s.shape) for p, s in step_specs.items()}
-        widths.update({p: E.feature_width(s.shape) for p, s in episode_specs.items()})
+        widths = E.source_widths(step_specs, episode_specs)
         for part, e in self.expressions().items():
             for ref in e.refs():
-                spec = step_specs.get(ref.path) or episode_specs.get(ref.path)
+                spec = step_specs.get(ref.path) or episode_specs.get(
+                    E.episode_field(ref.path, episode_specs)
+                )
                 if spec is None:
                     raise SpecError(
-                        f"{self.name}: source has no feature 'steps/{ref.path}' (needed by {part} = {e}); "
+                        f"{self.name}: source has no feature 'steps/{ref.path}' nor an episode "
+                        f"feature '{ref.path}' (needed by {part} = {e}); "
                         f"it has: {', '.join(sorted(step_specs))}"
                     )
                 if spec.is_text or spec.is_image:
@@ -234,7 +237,8 @@ class Standardizer:
                     f"{self.name}: camera feature '{key}' is {spec.cls}/{spec.dtype}, not an image"
                 )
         if self.language_key:
-            spec = step_specs.get(self.language_key) or episode_specs.get(self.language_key)
+            key = self.language_key
+            spec = step_specs.get(key) or episode_specs.get(E.episode_field(key, episode_specs))
             if spec is None:
                 raise SpecError(
                     f"{self.name}: source has no language feature 'steps/{self.language_key}'"
@@ -255,9 +259,7 @@ class Standardizer:
         """P for this source (1 when no proprio is declared; None when the spec cannot tell)."""
         if not self.proprio:
             return 1
-        widths = {p: E.feature_width(s.shape) for p, s in step_specs.items()}
-        widths.update({p: E.feature_width(s.shape) for p, s in (episode_specs or {}).items()})
-        return self.expressions()["proprio"].width(widths)
+        return self.expressions()["proprio"].width(E.source_widths(step_specs, episode_specs or {}))
 
     # ------------------------------------------------------------------------ the transform
     def standardize(
@@ -388,11 +390,11 @@ class Standardizer:
         key = self.language_key
         if key is None:
             return [""] * length
-        raw = metadata.get(key) if key.startswith("episode_metadata/") else steps.get(key)
+        raw = steps.get(key)
+        if raw is None and E.episode_field(key, metadata) is not None:
+            raw = [metadata[E.episode_field(key, metadata)]] * length  # episode-level text
         if raw is None:
             raise EpisodeError("language feature missing", field=key, **where)
-        if key.startswith("episode_metadata/"):
-            raw = [raw] * length
         out = []
         codepoints = self.language.strip().startswith("codepoints(")
         for i, value in enumerate(raw if not codepoints else np.asarray(raw)):

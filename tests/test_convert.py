@@ -216,13 +216,16 @@ def test_beam_options_pass_through_to_the_runner(tmp_path):
 
 
 def test_kuka_keeps_successful_grasps_and_counts_the_others(tmp_path):
-    """kuka's standardizer keeps episode_metadata/success episodes (Octo's subset); the others
-    are left out, listed and counted, never dropped in silence; --no-episode-filter keeps all."""
+    """kuka's standardizer keeps the episodes whose `success` is true (Octo's subset); real kuka
+    keeps `success` at the top level of the episode, beside `steps`, and so does its sample. The
+    others are left out, listed and counted, never dropped in silence; --no-episode-filter keeps
+    all."""
     from oxe_pipeline import stats
     from oxe_pipeline.synth import samples
 
     def failed_grasps(raw, split, index):
-        raw["episode_metadata"]["success"] = index not in (1, 3)
+        assert "episode_metadata" not in raw and set(raw) == {"steps", "success"}
+        raw["success"] = index not in (1, 3)
         return raw
 
     src = samples.generate_dataset(
@@ -233,13 +236,13 @@ def test_kuka_keeps_successful_grasps_and_counts_the_others(tmp_path):
         [*base, "--out", str(tmp_path / "out"), "--no-progress"], capture_output=True, text=True
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "left out 2 episode(s) whose episode_metadata/success is false" in proc.stdout
+    assert "left out 2 episode(s) whose success is false" in proc.stdout
     assert "filtered_episodes.json" in proc.stdout
     path = next(p for p in (tmp_path / "out" / "kuka").iterdir() if not p.name.startswith("."))
     conv = json.load(open(path / "oxe_conversion.json"))
     assert conv["episodes"] == {"train": 3} and conv["num_filtered_by_split"] == {"train": 2}
     listed = json.load(open(path / "filtered_episodes.json"))
-    assert listed["field"] == "episode_metadata/success" and listed["num_filtered"] == 2
+    assert listed["field"] == "success" and listed["num_filtered"] == 2
     assert [e.split(" ")[0] for e in listed["episodes"]["train"]] == ["1", "3"]
     st, _ = stats.load_statistics(str(path))
     assert st["num_trajectories"] == 3 and st["num_filtered"] == 2
@@ -271,15 +274,38 @@ def test_kuka_keeps_successful_grasps_and_counts_the_others(tmp_path):
         "kuka",
         str(tmp_path / "raw1"),
         episodes={"train": 2},
-        mutate=lambda raw, split, index: {
-            **raw,
-            "episode_metadata": {**raw["episode_metadata"], "success": False},
-        },
+        mutate=lambda raw, split, index: {**raw, "success": False},
     )
     empty = oxe(
         "convert", "kuka", "--src", src_one, "--out", str(tmp_path / "empty"), "--no-progress"
     )
     assert none_left.returncode == 0, none_left.stderr[-2000:]  # episode 0 succeeded
     assert empty.returncode == 2 and "split 'train': no episode is left" in empty.stderr
-    assert "2 left out by the filter episode_metadata/success" in empty.stderr
+    assert "2 left out by the filter success" in empty.stderr
     assert not [p for p in (tmp_path / "empty" / "kuka").iterdir() if not p.name.startswith(".")]
+
+
+def test_source_episode_id_in_either_episode_layout(tmp_path):
+    """The source's own episode id, wherever the source keeps it: an RLDS-template dataset's
+    `episode_metadata/file_path` + `episode_id`, language_table's top-level `episode_id`."""
+    from oxe_pipeline.convert.episode import source_episode_id
+    from oxe_pipeline.synth import samples
+
+    bridge = samples.raw_episode("bridge_dataset")[0]["episode_metadata"]
+    assert source_episode_id(bridge, "train", 0) == (
+        "/synthetic/bridge_dataset/train/episode_00000.npy#0"
+    )
+    assert source_episode_id({}, "val", 3) == "val/3"
+    src = samples.generate_dataset(
+        "language_table", str(tmp_path / "raw"), episodes={"train": 2}, length=(4, 5)
+    )
+    raw = _source_episodes(src, "train")
+    assert [sorted(r["episode_metadata"]) for r in raw] == [["episode_id"]] * 2  # top-level
+    result = convert.convert(
+        registry.get("language_table"),
+        src,
+        str(tmp_path / "std"),
+        convert.ConvertOptions(progress=False),
+    )
+    out = _source_episodes(result.path, "train")
+    assert [o["episode_metadata"]["episode_metadata/source_episode"] for o in out] == [b"0", b"1"]

@@ -36,10 +36,19 @@ def test_sample_converts_and_plain_tfds_reads_it(name, tmp_path):
     splits = list(catalog.get(name)["splits"]) or ["train", "val"]
     episodes = {s: 2 if s == "train" else 1 for s in splits}
     src = samples.generate_dataset(name, str(tmp_path / "raw"), episodes=episodes)
+    std = registry.get(name)
     result = convert.convert(
-        registry.get(name), src, str(tmp_path / "std"), convert.ConvertOptions(progress=False)
+        std, src, str(tmp_path / "std"), convert.ConvertOptions(progress=False)
     )
-    assert result.episodes == episodes
+    # kuka's filter reads its top-level `success`: the sample's failed grasps (every third
+    # episode, from index 1) are left out and counted
+    failed = {s: len(range(1, n, 3)) if std.keep_episode_if else 0 for s, n in episodes.items()}
+    assert result.episodes == {s: n - failed[s] for s, n in episodes.items()}
+    assert {s: n for s, n in result.num_filtered.items() if n} == {
+        s: n for s, n in failed.items() if n
+    }
+    if name == "kuka":
+        assert result.filter_field == "success" and sum(result.num_filtered.values()) == 1
 
     builder = tfds.builder_from_directory(result.path)
     assert set(builder.info.splits) == set(splits)
@@ -48,7 +57,6 @@ def test_sample_converts_and_plain_tfds_reads_it(name, tmp_path):
     assert features["steps"]["observation"]["image_primary"].shape == (256, 256, 3)
     assert features["steps"]["observation"]["image_wrist"].shape == (128, 128, 3)
     assert features["steps"]["action"].shape == (7,)
-    std = registry.get(name)
     for ep in builder.as_dataset(split="train"):
         meta = {k: v.numpy() for k, v in ep["episode_metadata"].items()}
         assert meta["source_dataset"].decode() == name

@@ -83,6 +83,71 @@ def test_every_catalog_dataset_gets_a_faithful_sample(name, tmp_path):
         assert list(got[path_].shape) == want["shape"], path_
         if want.get("dtype"):
             assert got[path_].dtype == want["dtype"], path_
+    # episode-level features in the dataset's own layout: an `episode_metadata` dict for the
+    # RLDS builder template, the top level of the episode (beside `steps`) for the others
+    episode = set(src.episode_specs())
+    assert episode == {p for p in spec if not p.startswith("steps/")}
+    top = set(src.features.keys()) - {"steps"}
+    layout = catalog.get(name)["episode_layout"]
+    if layout == "episode_metadata":
+        assert top == {"episode_metadata"} and "episode_metadata/file_path" in episode
+    elif layout == "top_level":
+        assert top and "episode_metadata" not in top, top
+    else:
+        assert layout is None and not top and not episode
+
+
+# The audit of the 70 catalog datasets (shared/data/oxe_catalog/oxe_feature_specs.json): 18 were
+# built with the RLDS builder template (their episode features include file_path), 3 keep their
+# episode features at the top level, 49 list none.
+TOP_LEVEL_EPISODE_FEATURES = {
+    "kuka": {"success"},
+    "language_table": {"episode_id"},
+    "fractal20220817_data": {
+        *(f"aspects/{k}" for k in ("already_success", "feasible", "has_aspects", "success")),
+        "aspects/undesirable",
+        *(
+            f"attributes/{k}{suffix}"
+            for k in ("collection_mode", "data_type", "env", "location", "objects_family")
+            for suffix in ("", "_name")
+        ),
+        "attributes/task_family",
+        "attributes/task_family_name",
+    },
+}
+
+
+def test_each_catalog_dataset_has_its_real_episode_layout():
+    layouts = {n: catalog.get(n)["episode_layout"] for n in catalog.names()}
+    top = {n for n, layout in layouts.items() if layout == "top_level"}
+    template = {n for n, layout in layouts.items() if layout == "episode_metadata"}
+    assert len(layouts) == 70 and (len(template), len(top)) == (18, 3)
+    assert top == set(TOP_LEVEL_EPISODE_FEATURES) and "bridge_dataset" in template
+    for name in catalog.names():
+        episode = {p for p in catalog.feature_spec(name) if not p.startswith("steps/")}
+        if name in top:
+            assert episode == TOP_LEVEL_EPISODE_FEATURES[name], name
+        elif name in template:
+            assert "episode_metadata/file_path" in episode, name
+            assert all(p.startswith("episode_metadata/") for p in episode), name
+        else:
+            assert not episode, name
+    assert catalog.episode_layout(["success"]) == "top_level"
+    assert catalog.episode_layout(["file_path", "success"]) == "episode_metadata"
+    assert catalog.episode_layout([]) is None
+
+
+def test_kuka_sample_keeps_success_at_the_top_level_and_some_grasps_fail(tmp_path):
+    path = samples.generate_dataset("kuka", str(tmp_path), episodes={"train": 5}, length=(4, 5))
+    src = rlds.open_source(path)
+    assert set(src.features.keys()) == {"steps", "success"}
+    parser = rlds.EpisodeParser(src.features)
+    meta = [
+        parser.parse(r)["episode_metadata"] for r in rlds.read_records(src.shards["train"][0].path)
+    ]
+    assert [bool(m["success"]) for m in meta] == [True, False, True, True, False]
+    flat, _ = samples.raw_episode("kuka")
+    assert set(flat["episode_metadata"]) == {"success"}  # the parser's form, same paths
 
 
 def test_same_bytes_in_another_process(tmp_path):

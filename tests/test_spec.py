@@ -167,3 +167,48 @@ def test_definition_checks():
         ).check_definition()
     with pytest.raises(SpecError, match="without images"):
         Standardizer(**{**STD.__dict__, "cameras": Cameras()}).check_definition()
+
+
+# Episode-level features in the two layouts raw OXE datasets have: the RLDS builder template's
+# ``episode_metadata`` dict, or the top level of the episode (kuka's ``success``).
+TEMPLATE = {
+    "episode_metadata/success": FeatureSpec("episode_metadata/success", "Tensor", "bool", ())
+}
+TOP_LEVEL = {"success": FeatureSpec("success", "Tensor", "bool", ())}
+
+
+@pytest.mark.parametrize("written", ["success", "episode_metadata/success"])
+@pytest.mark.parametrize("layout", [TEMPLATE, TOP_LEVEL], ids=["template", "top_level"])
+def test_an_episode_field_is_found_in_either_layout(written, layout):
+    path = next(iter(layout))
+    std = Standardizer(
+        **{
+            **STD.__dict__,
+            "keep_episode_if": written,
+            "proprio": f"concat(observation/state[0:1], {written})",
+        }
+    )
+    std.validate_source(SPECS, layout)
+    assert std.proprio_dim(SPECS, layout) == 2
+    ep = episode([[0, 0, 0, 0, 1.0]] * 2, state=[[5, 0, 0], [6, 0, 0]])
+    ep["episode_metadata"] = {path: np.True_}
+    assert std.standardize(ep)["proprio"].tolist() == [[5, 1], [6, 1]]
+
+
+def test_an_episode_field_in_neither_layout_names_the_dataset_and_the_field():
+    std = Standardizer(**{**STD.__dict__, "keep_episode_if": "success"})
+    with pytest.raises(SpecError) as err:
+        std.validate_source(
+            SPECS, {"episode_metadata/file_path": TEMPLATE["episode_metadata/success"]}
+        )
+    msg = str(err.value)
+    assert msg.startswith("toy: keep_episode_if reads the episode field 'success'")
+    assert "success and episode_metadata/success" in msg and "--no-episode-filter" in msg
+    text = {"success": FeatureSpec("success", "Text", "string", ())}
+    with pytest.raises(SpecError, match="'success', which is string, not bool"):
+        std.validate_source(SPECS, text)
+    reads = Standardizer(**{**STD.__dict__, "proprio": "concat(observation/state[0:1], success)"})
+    with pytest.raises(
+        SpecError, match="toy: source has no feature 'steps/success' nor an episode"
+    ):
+        reads.validate_source(SPECS, {})

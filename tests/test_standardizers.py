@@ -317,3 +317,33 @@ def test_validates_against_its_catalog_spec_and_round_trips_the_scene(name):
         assert out["language"][0] == canonical.instruction
     else:
         assert out["language"][0] == "" and not out["has_language"]
+
+
+def test_episode_filter_reads_either_layout_of_the_real_specs():
+    """kuka's `keep_episode_if = "success"` finds real kuka's top-level `success`; the same name
+    finds an RLDS-template dataset's `episode_metadata/success`; a field neither layout holds
+    is an error naming the dataset and the field."""
+    import dataclasses
+
+    from oxe_pipeline.core.errors import SpecError
+
+    def specs(name, std):
+        return samples.feature_specs(samples.resolve_spec(catalog.feature_spec(name), std))
+
+    kuka = registry.get("kuka")
+    steps, episode = specs("kuka", kuka)
+    assert kuka.keep_episode_if == "success" and set(episode) == {"success"}
+    kuka.validate_source(steps, episode)
+    ucsd_name = "ucsd_pick_and_place_dataset_converted_externally_to_rlds"
+    ucsd = dataclasses.replace(registry.get(ucsd_name), keep_episode_if="success")
+    steps, episode = specs(ucsd_name, ucsd)
+    assert "episode_metadata/success" in episode and "success" not in episode
+    ucsd.validate_source(steps, episode)
+    with pytest.raises(
+        SpecError, match=f"^{ucsd_name}: keep_episode_if reads the episode field 'succeeded'"
+    ):
+        dataclasses.replace(ucsd, keep_episode_if="succeeded").validate_source(steps, episode)
+    with pytest.raises(SpecError, match="^kuka: keep_episode_if .* 'episode_metadata/file_path'"):
+        dataclasses.replace(kuka, keep_episode_if="episode_metadata/file_path").validate_source(
+            *specs("kuka", kuka)
+        )

@@ -142,7 +142,7 @@ def markdown(rows: list[dict[str, Any]]) -> str:
                 out.append("- the last step of each episode is dropped")
             if r["keep_episode_if"]:
                 out.append(
-                    f"- only episodes whose `{r['keep_episode_if']}` is true are kept "
+                    f"- only episodes whose episode-level `{r['keep_episode_if']}` is true are kept "
                     "(the others are counted as `num_filtered`)"
                 )
             if r["depth"]:

@@ -12,25 +12,22 @@ from oxe_pipeline.convert.options import ConvertOptions
 from oxe_pipeline.core import schema
 from oxe_pipeline.core.errors import EpisodeError
 from oxe_pipeline.io import image_codec, rlds
+from standardizers.expr import episode_field
 from standardizers.spec import Standardizer
 
 
 def source_episode_id(metadata: dict[str, Any], split: str, index: int) -> str:
-    """The source's own id of an episode: ``file_path#episode_id`` where the source has them,
-    else ``split/index``."""
+    """The source's own id of an episode: ``file_path#episode_id`` where the source has them
+    (either episode layout: ``episode_metadata/file_path`` of an RLDS-template dataset,
+    language_table's top-level ``episode_id``), else its ``episode_index``, else ``split/index``."""
 
     def text(v):
         return schema.as_text(v, "replace")
 
-    parts = [
-        text(metadata[k])
-        for k in ("episode_metadata/file_path", "episode_metadata/episode_id")
-        if k in metadata
-    ]
-    if not parts:
-        for key in ("episode_metadata/episode_id", "episode_metadata/episode_index"):
-            if key in metadata:
-                parts = [text(metadata[key])]
+    found = [episode_field(k, metadata) for k in ("file_path", "episode_id")]
+    parts = [text(metadata[path]) for path in found if path is not None]
+    if not parts and episode_field("episode_index", metadata) is not None:
+        parts = [text(metadata[episode_field("episode_index", metadata)])]
     return "#".join(parts) if parts else f"{split}/{index}"
 
 
@@ -83,7 +80,7 @@ class EpisodeConverter:
         episode_id = source_episode_id(raw["episode_metadata"], split, index)
         label = f"{index} ({episode_id})"
         keep = self.std.keep_episode_if
-        if keep and not bool(raw["episode_metadata"].get(keep, True)):
+        if keep and not self._kept(raw["episode_metadata"], split, label):
             raise EpisodeFiltered(
                 {"dataset": self.std.name, "split": split, "episode": label, "field": keep}
             )
@@ -126,6 +123,20 @@ class EpisodeConverter:
         )
         example = {"steps": steps, "episode_metadata": metadata}
         return rlds.serialize_episode(self._features, example), std
+
+    def _kept(self, metadata: dict[str, Any], split: str, label: str) -> bool:
+        """The value of the standardizer's ``keep_episode_if`` field, found in either episode
+        layout (top-level ``success`` or ``episode_metadata/success``)."""
+        path = episode_field(self.std.keep_episode_if, metadata)
+        if path is None:  # validate_source checks the features; this is a record without it
+            raise EpisodeError(
+                "the episode has no value for the standardizer's episode filter",
+                dataset=self.std.name,
+                split=split,
+                episode=label,
+                field=self.std.keep_episode_if,
+            )
+        return bool(metadata[path])
 
     def _camera_frames(self, role: str, frames: Any, n: int, split: str, label: str) -> list[bytes]:
         """A camera's frames as JPEGs of the layout's size for that role (``n`` black frames

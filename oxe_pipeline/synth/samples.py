@@ -10,6 +10,11 @@ Standardizing the sample must give back the canonical scene; tests check that.
 
 Choices for partial specs (no shape for non-image observations): a float32 vector as wide as
 the standardizer reads (the largest slice end), else 8 wide; RLDS step keys get their RLDS types.
+
+Episode-level features go where the real dataset keeps them: the catalog keys them by their full
+path (``catalog.episode_layout`` decides it), so an RLDS-template dataset gets an
+``episode_metadata`` dict and kuka a top-level ``success`` beside ``steps``. A boolean ``success``
+is False for every third episode (index 1, 4, 7, ...), so a success filter has failures to count.
 """
 
 from __future__ import annotations
@@ -316,7 +321,7 @@ def _metadata_value(path: str, s: dict, name: str, split: str, index: int):
     if dtype == "string":
         return b""
     if dtype == "bool":
-        return key.startswith("has_") or key == "success"
+        return key.startswith("has_") or (key == "success" and index % 3 != 1)
     shape = tuple(s.get("shape") or ())
     return np.zeros(shape, np.dtype(dtype)) if shape else np.dtype(dtype).type(0)
 

@@ -48,12 +48,12 @@ KUKA = Standardizer(
     ),
     proprio="concat(observation/clip_function_input/base_pose_tool_reached, observation/gripper_closed)",
     language=None,
-    keep_episode_if="episode_metadata/success",
+    keep_episode_if="success",  # top-level in the real kuka/0.1.0, beside steps
     sources=octo_sources("2 kuka") + ("shared/data/README.md (kuka's success-filtered subset)",),
     notes=(
         "Language blanked as in Octo (the instruction is uninformative). Octo zlib-decodes "
         "base_pose_tool_reached; the TFDS spec declares it float32[7], read as declared. Only "
-        "successful grasps are kept (episode_metadata/success), the subset Octo trains on and "
+        "successful grasps are kept (the top-level success field), the subset Octo trains on and "
         "whose 2,455,879 transitions its weights are balanced by; failed ones are counted as "
         "num_filtered (--no-episode-filter keeps them)."
     ),

@@ -4,6 +4,11 @@
 dataset: its raw feature spec as flat paths (``steps/observation/image`` -> class, dtype, shape,
 encoding; partial specs have null shapes), episode / transition counts and size, each as
 ``{"value", "source"}``, the camera keys, the language fields and Octo's config for it.
+
+Episode-level features are keyed by the full path the real dataset has them at, which depends on
+its ``episode_layout`` (decided by ``episode_layout`` below, the one place that rule lives):
+``episode_metadata/file_path`` for a dataset built with the RLDS builder template, top-level
+``success`` for kuka, ``aspects/success`` for fractal.
 """
 
 from __future__ import annotations
@@ -60,6 +65,30 @@ def feature_spec(name: str) -> dict[str, dict[str, Any]]:
 
 # ------------------------------------------------------------------------------ building
 
+# Where a dataset keeps its episode-level features. Datasets built with the RLDS builder template
+# (their episode features include ``file_path``) group them in a top-level ``episode_metadata``
+# dict; the others keep them at the top level of the episode, beside ``steps`` (kuka's
+# ``success``, language_table's ``episode_id``, fractal's ``aspects/...``, ``attributes/...``).
+TEMPLATE_LAYOUT = "episode_metadata"
+TOP_LEVEL_LAYOUT = "top_level"
+TEMPLATE_MARKER = "file_path"
+
+
+def episode_layout(episode_keys) -> str | None:
+    """The layout of a dataset whose episode-level features are ``episode_keys`` (flat names, as
+    oxe_feature_specs.json lists them): ``"episode_metadata"`` (RLDS builder template: they
+    include ``file_path``), ``"top_level"`` (the others), or None when it lists none (nothing to
+    place)."""
+    keys = list(episode_keys)
+    if not keys:
+        return None
+    return TEMPLATE_LAYOUT if TEMPLATE_MARKER in keys else TOP_LEVEL_LAYOUT
+
+
+def episode_feature_path(layout: str | None, key: str) -> str:
+    """Full flat path of episode-level feature ``key`` in a dataset of ``layout``."""
+    return f"{TEMPLATE_LAYOUT}/{key}" if layout == TEMPLATE_LAYOUT else key
+
 
 def _leaf(spec: dict[str, Any] | None) -> dict[str, Any]:
     spec = spec or {}
@@ -85,8 +114,10 @@ def _flat_features(raw: dict[str, Any]) -> dict[str, dict[str, Any]]:
         if default and leaf["dtype"] is None:
             leaf = {**default, "assumed": "RLDS default type (partial spec)"}
         features[f"steps/{key}"] = leaf
-    for key, spec in (raw.get("episode_metadata") or {}).items():
-        features[f"episode_metadata/{key}"] = _leaf(spec)
+    episode = raw.get("episode_metadata") or {}
+    layout = episode_layout(episode)
+    for key, spec in episode.items():
+        features[episode_feature_path(layout, key)] = _leaf(spec)
     return features
 
 
@@ -116,6 +147,7 @@ def build_catalog(reference_dir: str) -> dict[str, Any]:
             else "partial",
             "spec_source": raw.get("source"),
             "features": _flat_features(raw),
+            "episode_layout": episode_layout(raw.get("episode_metadata") or {}),
             "splits": raw.get("splits") or {},
             "language_fields": raw.get("language_fields"),
             "in_octo_mix": bool(raw.get("in_octo_25_mix")),
