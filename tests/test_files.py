@@ -1,0 +1,89 @@
+"""core.files: paths and URLs, all-or-nothing writes, retries of transient errors, errors that
+name the object. (Against real object-store servers: tests/test_object_storage.py.)"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from oxe_pipeline.core import files
+from oxe_pipeline.core.errors import StorageError
+
+
+def test_urls_and_local_paths_are_told_apart():
+    assert files.is_url("gs://bucket/a") and files.is_url("s3://bucket/a")
+    assert not files.is_url("/data/a") and not files.is_url("relative/a")
+    assert not files.is_url("http://example/a")  # not an object store we write to
+    assert files.join("gs://b/data/", "bridge", "1.0.0") == "gs://b/data/bridge/1.0.0"
+    assert files.join("/data", "bridge") == os.path.join("/data", "bridge")
+    assert files.dirname("s3://b/data/bridge/1.0.0") == "s3://b/data/bridge"
+    assert files.basename("gs://b/data/shard-00000/") == "shard-00000"
+    assert files.absolute("gs://b/x/") == "gs://b/x"
+
+
+def test_a_failed_local_write_leaves_nothing(tmp_path):
+    path = str(tmp_path / "out.bin")
+    files.write_bytes_atomically(path, b"old")
+    with pytest.raises(RuntimeError), files.atomic_output(path) as f:
+        f.write(b"new, half written")
+        raise RuntimeError("killed")
+    assert open(path, "rb").read() == b"old"
+    assert os.listdir(tmp_path) == ["out.bin"]  # the temporary file is gone too
+
+
+def test_exclusive_create_refuses_a_second_writer(tmp_path):
+    path = str(tmp_path / "lock")
+    files.create_exclusive(path, b"first")
+    with pytest.raises(FileExistsError):
+        files.create_exclusive(path, b"second")
+    assert files.read_bytes(path) == b"first"
+
+
+def test_entries_give_size_and_a_change_token(tmp_path):
+    (tmp_path / "a").write_bytes(b"12345")
+    (tmp_path / "sub").mkdir()
+    entries = files.entries(str(tmp_path))
+    assert set(entries) == {"a"} and entries["a"][0] == 5
+    assert entries["a"][1] == files.change_token(str(tmp_path / "a"))
+
+
+class Flaky:
+    """Fails ``times`` times with ``error``, then returns "ok"."""
+
+    def __init__(self, times: int, error: Exception):
+        self.times, self.error, self.calls = times, error, 0
+
+    def __call__(self):
+        self.calls += 1
+        if self.calls <= self.times:
+            raise self.error
+        return "ok"
+
+
+class HttpError(Exception):
+    def __init__(self, code: int):
+        super().__init__(f"HTTP {code}")
+        self.code = code
+
+
+def test_transient_errors_are_retried_with_backoff(monkeypatch):
+    monkeypatch.setattr(files.time, "sleep", lambda s: None)
+    for error in (ConnectionError("reset"), TimeoutError("slow"), HttpError(503), HttpError(429)):
+        op = Flaky(2, error)
+        assert files._retrying("read", "gs://b/x", op) == "ok" and op.calls == 3
+
+
+def test_lasting_and_permanent_errors_name_the_object(monkeypatch):
+    monkeypatch.setattr(files.time, "sleep", lambda s: None)
+    op = Flaky(99, ConnectionError("reset"))
+    with pytest.raises(StorageError, match="cannot read gs://b/x"):
+        files._retrying("read", "gs://b/x", op)
+    assert op.calls == files.RETRIES
+    denied = Flaky(99, PermissionError("403 Forbidden"))
+    with pytest.raises(StorageError, match="cannot write s3://b/y: permission denied"):
+        files._retrying("write", "s3://b/y", denied)
+    assert denied.calls == 1  # not transient: no retry
+    missing = Flaky(99, FileNotFoundError("no such object"))
+    with pytest.raises(StorageError, match="not found"):
+        files._retrying("read", "gs://b/z", missing)
