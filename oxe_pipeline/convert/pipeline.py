@@ -7,7 +7,7 @@ in any order, a rerun skips units already finished, and the result is the same b
 
     plan_units ──> beam.Create ──> Reshuffle ──> ConvertUnit (parse, standardize, images,
                                                  serialize, write shard + done marker)
-                                                   └──> CombineGlobally(statistics)
+                                                   └──> GroupByKey(split) ──> merge statistics in shard order
     finalize: dataset_info.json, features.json, reports, statistics ──> rename into place
 
 This module holds the orchestration, ``convert``; the steps live beside it: ``options`` (the

@@ -36,6 +36,13 @@ class EpisodeError(OxeError):
         self.field = field
         super().__init__(self._message())
 
+    def __reduce__(self):
+        """Pickle with the location (a Beam or Dask worker hands the error back pickled)."""
+        return (
+            _episode_error,
+            (self.reason, self.dataset, self.split, self.episode, self.field),
+        )
+
     def _message(self) -> str:
         where = f"dataset {self.dataset!r}, split {self.split!r}, episode {self.episode}"
         field = f", field {self.field!r}" if self.field else ""
@@ -60,6 +67,10 @@ class EpisodeError(OxeError):
             "field": self.field,
             "reason": self.reason,
         }
+
+
+def _episode_error(reason, dataset, split, episode, field) -> EpisodeError:
+    return EpisodeError(reason, dataset=dataset, split=split, episode=episode, field=field)
 
 
 class OutputError(OxeError):
