@@ -6,6 +6,10 @@ import dataclasses
 from typing import Any
 
 
+GOAL_FUSIONS = ("early", "late")
+COMPUTE_DTYPES = ("auto", "float32", "bfloat16")
+
+
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
     """One model size.
@@ -15,7 +19,12 @@ class ModelConfig:
     patches with four of them); language_tokens: tokens made from the sentence embedding;
     head_hidden / head_blocks: the diffusion head's residual MLP; diffusion_steps: K;
     diffusion_samples: noise draws per sample in the loss (the transformer runs once, the small
-    head n times: a lower-variance gradient for the same transformer cost)."""
+    head n times: a lower-variance gradient for the same transformer cost); goal_fusion:
+    "early" (Octo's released models: each camera's goal image stacked channel-wise onto its
+    observation images before the stem, no goal tokens) or "late" (the goal images get their own
+    task tokens); remat: recompute each transformer block in the backward pass (less memory);
+    compute_dtype: "float32", "bfloat16" (matmuls in bf16, float32 parameters and accumulation)
+    or "auto" (bfloat16 on GPU/TPU, float32 on the CPU)."""
 
     name: str
     layers: int
@@ -29,11 +38,21 @@ class ModelConfig:
     diffusion_steps: int = 20
     diffusion_samples: int = 1
     dropout: float = 0.0
+    goal_fusion: str = "early"
+    remat: bool = False
+    compute_dtype: str = "auto"
+
+    def __post_init__(self):
+        if self.goal_fusion not in GOAL_FUSIONS:
+            raise ValueError(f"goal_fusion {self.goal_fusion!r}: use one of {GOAL_FUSIONS}")
+        if self.compute_dtype not in COMPUTE_DTYPES:
+            raise ValueError(f"compute_dtype {self.compute_dtype!r}: use one of {COMPUTE_DTYPES}")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
-        """The inverse of ``dataclasses.asdict`` after a JSON round trip (lists -> tuples)."""
-        return cls(**{**d, "stem_channels": tuple(d["stem_channels"])})
+        """The inverse of ``dataclasses.asdict`` after a JSON round trip (lists -> tuples). A
+        config saved before goal fusion was a choice describes a late-fusion model."""
+        return cls(**{"goal_fusion": "late", **d, "stem_channels": tuple(d["stem_channels"])})
 
     @property
     def patch_downsample(self) -> int:

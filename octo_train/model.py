@@ -1,7 +1,12 @@
 """The Octo model in Flax (report section "Architecture"), compact.
 
-    task tokens      language (a frozen sentence embedding -> L tokens) + goal image patches
-    observation      per camera and timestep: shallow conv stem -> 16x16 patches -> tokens
+    task tokens      language (a frozen sentence embedding -> L tokens); with late goal fusion
+                     also the goal images' patches
+    observation      per camera and timestep: shallow conv stem -> 16x16 patches -> tokens;
+                     with early goal fusion (the default, as Octo's released models) the
+                     camera's goal image is stacked channel-wise onto each observation image
+                     before the stem (6 input channels, no extra token; a missing goal is
+                     zeros, and the task mask says so)
     readouts         one learned token per timestep
     transformer      block-wise masked (``attention_mask``): task -> task; observation at t ->
                      task + observations <= t; readout at t -> task + observations <= t + itself;
@@ -10,7 +15,9 @@
     action head      diffusion on the readout embedding (``diffusion.py``)
 
 Every token group has its own learned position embedding. Images come in as uint8 (scaled to
-[-1, 1] here, on the accelerator) or as floats already in [-1, 1].
+[-1, 1] here, on the accelerator) or as floats already in [-1, 1]. Attention runs through
+``jax.nn.dot_product_attention`` (fused kernels where the backend has them); matmuls run in
+bfloat16 with float32 parameters and accumulation on accelerators (``compute_dtype``).
 """
 
 from __future__ import annotations
@@ -72,7 +79,8 @@ def token_layout(spec: ModelSpec, cfg: ModelConfig) -> list[tuple[str, int, int,
         for role, (h, w) in spec.cameras
     }
     groups = [("language", TASK, -1, cfg.language_tokens)]
-    groups += [(f"goal_{role}", TASK, -1, n[role]) for role, _ in spec.cameras]
+    if cfg.goal_fusion == "late":
+        groups += [(f"goal_{role}", TASK, -1, n[role]) for role, _ in spec.cameras]
     for t in range(spec.window):
         groups += [(f"obs_{role}_{t}", OBS, t, n[role]) for role, _ in spec.cameras]
         groups.append((f"readout_{t}", READOUT, t, 1))
@@ -137,18 +145,32 @@ class ConvStem(nn.Module):
 
     channels: tuple[int, ...]
     width: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, img: jnp.ndarray) -> jnp.ndarray:
-        x = img.astype(jnp.float32)
-        if img.dtype == jnp.uint8:
-            x = x / 127.5 - 1.0
+        x = scale_image(img)
         for c in self.channels:
-            x = nn.Conv(c, (3, 3), strides=(2, 2), padding="SAME")(x)
+            x = nn.Conv(c, (3, 3), strides=(2, 2), padding="SAME", dtype=self.dtype)(x)
             x = nn.GroupNorm(num_groups=min(8, c))(x)
             x = nn.relu(x)
-        x = nn.Dense(self.width)(x)
-        return x.reshape(x.shape[0], -1, self.width)
+        x = nn.Dense(self.width, dtype=self.dtype)(x)
+        return x.reshape(x.shape[0], -1, self.width).astype(jnp.float32)
+
+
+def scale_image(img: jnp.ndarray) -> jnp.ndarray:
+    """uint8 pixels -> float32 in [-1, 1]; floats (already in [-1, 1]) pass as float32."""
+    x = img.astype(jnp.float32)
+    return x / 127.5 - 1.0 if img.dtype == jnp.uint8 else x
+
+
+def fused_attention(query, key, value, bias=None, mask=None, **kwargs):
+    """Flax's attention function contract on ``jax.nn.dot_product_attention`` (q, k, v
+    [B, T, heads, head_dim]; mask [B, 1, T, S]); attention dropout, when asked for, goes through
+    Flax's own implementation."""
+    if kwargs.get("dropout_rate", 0.0) > 0.0 and not kwargs.get("deterministic", True):
+        return nn.dot_product_attention(query, key, value, bias, mask, **kwargs)
+    return jax.nn.dot_product_attention(query, key, value, bias=bias, mask=mask)
 
 
 class Block(nn.Module):
@@ -159,20 +181,33 @@ class Block(nn.Module):
     heads: int
     mlp_ratio: int
     dropout: float
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x, mask, train: bool):
-        y = nn.LayerNorm()(x)
+        y = nn.LayerNorm()(x).astype(self.dtype)
         y = nn.MultiHeadDotProductAttention(
-            num_heads=self.heads, dropout_rate=self.dropout, deterministic=not train
+            num_heads=self.heads,
+            dropout_rate=self.dropout,
+            deterministic=not train,
+            dtype=self.dtype,
+            attention_fn=fused_attention,
         )(y, y, mask=mask)
-        x = x + y
-        y = nn.LayerNorm()(x)
-        y = nn.Dense(self.width * self.mlp_ratio)(y)
+        x = x + y.astype(jnp.float32)
+        y = nn.LayerNorm()(x).astype(self.dtype)
+        y = nn.Dense(self.width * self.mlp_ratio, dtype=self.dtype)(y)
         y = nn.gelu(y)
         y = nn.Dropout(self.dropout, deterministic=not train)(y)
-        y = nn.Dense(self.width)(y)
-        return x + y
+        y = nn.Dense(self.width, dtype=self.dtype)(y)
+        return x + y.astype(jnp.float32)
+
+
+def compute_dtype(cfg: ModelConfig):
+    """The matmul dtype of ``cfg``: bfloat16 on GPU/TPU for "auto", else as configured."""
+    name = cfg.compute_dtype
+    if name == "auto":
+        name = "float32" if jax.default_backend() == "cpu" else "bfloat16"
+    return jnp.bfloat16 if name == "bfloat16" else jnp.float32
 
 
 class Octo(nn.Module):
@@ -184,43 +219,22 @@ class Octo(nn.Module):
 
     def setup(self):
         cfg, spec = self.cfg, self.spec
-        d = cfg.width
+        d, dtype = cfg.width, compute_dtype(cfg)
+        self.early = cfg.goal_fusion == "early"
         self.layout = token_layout(spec, cfg)
-        self.mask_rules = structural_mask(self.layout)
+        self.mask_rules = structural_mask(self.layout)  # the block rules, built once per trace
         self.language_proj = nn.Dense(d * cfg.language_tokens, name="language_tokenizer")
-        self.obs_stems = {
-            role: ConvStem(cfg.stem_channels, d, name=f"obs_{role}_tokenizer")
-            for role, _ in spec.cameras
-        }
-        self.goal_stems = {
-            role: ConvStem(cfg.stem_channels, d, name=f"goal_{role}_tokenizer")
-            for role, _ in spec.cameras
-        }
-        init = nn.initializers.normal(0.02)
-        n = {g: c for g, _, _, c in self.layout}
-        grids = {
-            r: (h // cfg.patch_downsample, w // cfg.patch_downsample) for r, (h, w) in spec.cameras
-        }
-        self.pos = {
-            "language": self.param("pos_language", init, (cfg.language_tokens, d)),
-            **{
-                f"goal_{r}": self.param(
-                    f"pos_goal_{r}", _sincos_init(grids[r]), (n[f"goal_{r}"], d)
-                )
-                for r, _ in spec.cameras
-            },
-            **{
-                f"obs_{r}": self.param(
-                    f"pos_obs_{r}",
-                    _sincos_init(grids[r], spec.window),
-                    (spec.window, n[f"obs_{r}_0"], d),
-                )
-                for r, _ in spec.cameras
-            },
-        }
-        self.readout = self.param("readout_tokens", init, (spec.window, 1, d))
+        stem = lambda name: ConvStem(cfg.stem_channels, d, dtype, name=name)  # noqa: E731
+        self.obs_stems = {role: stem(f"obs_{role}_tokenizer") for role, _ in spec.cameras}
+        if not self.early:
+            self.goal_stems = {role: stem(f"goal_{role}_tokenizer") for role, _ in spec.cameras}
+        self.pos = self._position_embeddings()
+        self.readout = self.param(
+            "readout_tokens", nn.initializers.normal(0.02), (spec.window, 1, d)
+        )
+        block = nn.remat(Block, static_argnums=(3,)) if cfg.remat else Block
         self.blocks = [
-            Block(d, cfg.heads, cfg.mlp_ratio, cfg.dropout, name=f"transformer_block_{i}")
+            block(d, cfg.heads, cfg.mlp_ratio, cfg.dropout, dtype, name=f"transformer_block_{i}")
             for i in range(cfg.layers)
         ]
         self.final_norm = nn.LayerNorm(name="transformer_norm")
@@ -233,34 +247,74 @@ class Octo(nn.Module):
             name="action_head",
         )
 
-    def embed(self, batch: dict[str, jnp.ndarray], train: bool = False) -> jnp.ndarray:
-        """Model inputs (keys as ``model_inputs``) -> readout embeddings [B, W, width]."""
-        cfg, spec = self.cfg, self.spec
+    def _position_embeddings(self) -> dict[str, jnp.ndarray]:
+        """One learned embedding per token group: language, each camera's observation patches
+        (per timestep) and, with late fusion, its goal patches."""
+        cfg, spec, d = self.cfg, self.spec, self.cfg.width
+        n = {g: c for g, _, _, c in self.layout}
+        grids = {
+            r: (h // cfg.patch_downsample, w // cfg.patch_downsample) for r, (h, w) in spec.cameras
+        }
+        pos = {
+            "language": self.param(
+                "pos_language", nn.initializers.normal(0.02), (cfg.language_tokens, d)
+            )
+        }
+        for r, _ in spec.cameras:
+            if not self.early:
+                pos[f"goal_{r}"] = self.param(
+                    f"pos_goal_{r}", _sincos_init(grids[r]), (n[f"goal_{r}"], d)
+                )
+            pos[f"obs_{r}"] = self.param(
+                f"pos_obs_{r}",
+                _sincos_init(grids[r], spec.window),
+                (spec.window, n[f"obs_{r}_0"], d),
+            )
+        return pos
+
+    def _observation_tokens(self, batch, role: str) -> jnp.ndarray:
+        """One camera's observation tokens [B, W, n, D]; with early fusion its goal image
+        (zeros where the task mask says there is none) is stacked onto every frame first."""
+        b, w = batch["observation/timestep_pad_mask"].shape
+        img = batch[schema.observation_image_key(role)]
+        if self.early:
+            goal = scale_image(batch[schema.task_image_key(role)])
+            goal = goal * batch[schema.task_mask_key(role)][:, None, None, None]
+            goal = jnp.broadcast_to(goal[:, None], (b, w, *goal.shape[1:]))
+            img = jnp.concatenate([scale_image(img), goal], axis=-1)
+        t = self.obs_stems[role](img.reshape(b * w, *img.shape[2:]))
+        return t.reshape(b, w, t.shape[1], self.cfg.width) + self.pos[f"obs_{role}"]
+
+    def _task_tokens(self, batch) -> tuple[list, list]:
+        """Language tokens (and, with late fusion, goal-image tokens) with their validity."""
+        cfg = self.cfg
         b = batch["observation/timestep_pad_mask"].shape[0]
-        w = spec.window
-        tokens, valid = [], []
         lang = self.language_proj(batch["task/language_embedding"]).reshape(
             b, cfg.language_tokens, cfg.width
         )
-        tokens.append(lang + self.pos["language"])
-        valid.append(
+        tokens = [lang + self.pos["language"]]
+        valid = [
             jnp.repeat(
                 batch["task/pad_mask_dict/language_instruction"][:, None],
                 cfg.language_tokens,
                 axis=1,
             )
-        )
-        for role, _ in spec.cameras:
-            goal = self.goal_stems[role](batch[schema.task_image_key(role)])
-            tokens.append(goal + self.pos[f"goal_{role}"])
-            valid.append(
-                jnp.repeat(batch[schema.task_mask_key(role)][:, None], goal.shape[1], axis=1)
-            )
-        obs = {}
-        for role, _ in spec.cameras:
-            img = batch[schema.observation_image_key(role)]
-            t = self.obs_stems[role](img.reshape(b * w, *img.shape[2:]))
-            obs[role] = t.reshape(b, w, t.shape[1], cfg.width) + self.pos[f"obs_{role}"]
+        ]
+        if not self.early:
+            for role, _ in self.spec.cameras:
+                goal = self.goal_stems[role](batch[schema.task_image_key(role)])
+                tokens.append(goal + self.pos[f"goal_{role}"])
+                valid.append(
+                    jnp.repeat(batch[schema.task_mask_key(role)][:, None], goal.shape[1], axis=1)
+                )
+        return tokens, valid
+
+    def embed(self, batch: dict[str, jnp.ndarray], train: bool = False) -> jnp.ndarray:
+        """Model inputs (keys as ``model_inputs``) -> readout embeddings [B, W, width]."""
+        cfg, spec = self.cfg, self.spec
+        b, w = batch["observation/timestep_pad_mask"].shape
+        tokens, valid = self._task_tokens(batch)
+        obs = {role: self._observation_tokens(batch, role) for role, _ in spec.cameras}
         step_ok = batch["observation/timestep_pad_mask"]
         for t in range(w):
             for role, _ in spec.cameras:

@@ -24,10 +24,21 @@ SPEC = ModelSpec((("primary", (256, 256)), ("wrist", (128, 128))), 2, 4, 7, 512)
 
 
 def test_token_counts_follow_the_report():
-    layout = token_layout(SPEC, model_config("octo-small"))
+    layout = token_layout(SPEC, model_config("octo-small", goal_fusion="late"))
     counts = {g: c for g, _, _, c in layout}
     assert counts["obs_primary_0"] == 256 and counts["obs_wrist_0"] == 64  # 16x16 patches
     assert counts["goal_primary"] == 256 and counts["readout_1"] == 1
+
+
+def test_early_fusion_adds_no_goal_token():
+    """Octo's released models: 2 steps x (256 + 64 + 1) = 642 observation and readout tokens,
+    no goal tokens; only the language tokens come before them."""
+    cfg = model_config("octo-small")
+    assert cfg.goal_fusion == "early"  # the default
+    layout = token_layout(SPEC, cfg)
+    kinds = {k: sum(c for _, kk, _, c in layout if kk == k) for k in (TASK, OBS, READOUT)}
+    assert kinds[OBS] + kinds[READOUT] == 642 and kinds[TASK] == cfg.language_tokens
+    assert not any(g.startswith("goal_") for g, *_ in layout)
 
 
 def test_attention_mask_obeys_every_rule():
@@ -60,8 +71,18 @@ def test_attention_mask_obeys_every_rule():
     assert not full[np.arange(n) != 3, 3].any() and full[3, 3]
 
 
-def _n_params(size):
-    model = Octo(model_config(size), SPEC)
+def _params(size, **overrides):
+    model = Octo(model_config(size, **overrides), SPEC)
+    inputs = dummy_inputs(SPEC)
+    return jax.eval_shape(
+        lambda: model.init(
+            jax.random.PRNGKey(0), inputs, jnp.zeros((1, 2, 28)), jnp.zeros((1, 2), jnp.int32)
+        )
+    )["params"]
+
+
+def _n_params(size, **overrides):
+    model = Octo(model_config(size, **overrides), SPEC)
     inputs = dummy_inputs(SPEC)
     shapes = jax.eval_shape(
         lambda: model.init(
@@ -75,8 +96,24 @@ def _n_params(size):
 def test_parameter_counts_match_the_report(size, reported):
     """Counted: every trainable parameter (tokenizers, position embeddings, transformer, head);
     the frozen text encoder is not part of the model, as the report's counts exclude T5."""
-    n = _n_params(size)
+    n = _n_params(size, goal_fusion="late")
     assert abs(n - reported) / reported < 0.05, n
+
+
+@pytest.mark.parametrize("size", ["octo-tiny", "octo-small"])
+def test_early_fusion_parameters_are_late_fusion_without_goal_tokenizers(size):
+    """Early fusion drops each camera's goal tokenizer and goal position embedding and widens the
+    first convolution of each observation stem from 3 to 6 input channels; nothing else."""
+    early, late = _params(size), _params(size, goal_fusion="late")
+    goal_only = [k for k in late if k.startswith(("goal_", "pos_goal_"))]
+    assert goal_only and not any(k.startswith(("goal_", "pos_goal_")) for k in early)
+    assert set(early) == set(late) - set(goal_only)
+    first_conv = model_config(size).stem_channels[0]
+    extra = 2 * 3 * 3 * 3 * first_conv  # 2 cameras x 3x3 kernel x 3 more channels x outputs
+    removed = count_params({k: late[k] for k in goal_only})
+    assert count_params(early) == count_params(late) - removed + extra
+    kernel = early["obs_primary_tokenizer"]["Conv_0"]["kernel"]
+    assert kernel.shape == (3, 3, 6, first_conv)
 
 
 def test_cosine_schedule_and_sampling_shapes():
@@ -103,11 +140,12 @@ def test_diffusion_loss_is_masked():
 SMALL = ModelSpec((("primary", (32, 32)), ("wrist", (32, 32))), 2, 4, 7, 16)
 
 
-@pytest.fixture(scope="module")
-def readouts():
+@pytest.fixture(scope="module", params=["early", "late"])
+def readouts(request):
     """f(inputs, params=None) -> readout embeddings [B, W, D] of a random 2-layer model (two
-    layers, so a forbidden path through an intermediate token would show)."""
-    model = Octo(model_config("dummy", layers=2), SMALL)
+    layers, so a forbidden path through an intermediate token would show), with each goal
+    fusion: the attention rules hold for both."""
+    model = Octo(model_config("dummy", layers=2, goal_fusion=request.param), SMALL)
     rng = np.random.default_rng(0)
     base = {k: np.array(v) for k, v in dummy_inputs(SMALL, batch=2).items()}
     for k in base:
