@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-
 GOAL_FUSIONS = ("early", "late")
 COMPUTE_DTYPES = ("auto", "float32", "bfloat16")
 
