@@ -3,13 +3,18 @@
 AdamW (weight decay 0.1 on kernels only), gradient clipping 1.0, learning rate with linear warmup
 then inverse square-root decay, as the report's table. Each step's randomness is
 ``fold_in(seed, step)``, so a resumed run takes the same steps as an uninterrupted one.
+
+The steps run over a device mesh (``parallel.py``): batches sharded on their leading axis,
+parameters and optimizer state replicated or FSDP-sharded, their buffers donated to the step;
+``accumulate`` splits a batch into that many micro-batches whose gradients are averaged, for
+global batches larger than memory allows.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from octo_train import configure_jax, diffusion
+from octo_train import configure_jax, diffusion, parallel
 from octo_train.config import ModelConfig, TrainConfig
 from octo_train.model import ModelSpec, Octo
 from oxe_pipeline.core import schema
@@ -85,7 +90,16 @@ class Learner:
     [B, W, H*A]; ``sample(params, inputs, rng)`` -> normalized action chunks [B, W, H*A].
     Actions and masks are [B, W, H, A]."""
 
-    def __init__(self, model_cfg: ModelConfig, spec: ModelSpec, train_cfg: TrainConfig):
+    def __init__(
+        self,
+        model_cfg: ModelConfig,
+        spec: ModelSpec,
+        train_cfg: TrainConfig,
+        *,
+        mesh=None,
+        shard_params: bool = False,
+        accumulate: int = 1,
+    ):
         import jax
 
         configure_jax()
@@ -94,20 +108,52 @@ class Learner:
         self.schedule = diffusion.cosine_schedule(model_cfg.diffusion_steps)
         self.tx = make_optimizer(train_cfg)
         self.base_rng = jax.random.PRNGKey(train_cfg.seed)
-        self._init_params = jax.jit(_init_params_fn(self))
-        self.train_step = jax.jit(_train_step_fn(self), donate_argnums=(0, 1))
+        self.mesh = mesh if mesh is not None else parallel.make_mesh()
+        self.accumulate = max(1, int(accumulate))
+        init_fn = _init_params_fn(self)
+        shapes = jax.eval_shape(init_fn, self.base_rng)
+        self.param_shardings = parallel.state_shardings(
+            shapes, self.mesh, shard_params=shard_params
+        )
+        self.opt_shardings = parallel.state_shardings(
+            jax.eval_shape(self.tx.init, shapes), self.mesh, shard_params=shard_params
+        )
+        self._init_params = jax.jit(init_fn, out_shardings=self.param_shardings)
+        self._init_opt = jax.jit(self.tx.init, out_shardings=self.opt_shardings)
+        self.train_step = jax.jit(
+            _train_step_fn(self),
+            donate_argnums=(0, 1),
+            out_shardings=(
+                self.param_shardings,
+                self.opt_shardings,
+                parallel.replicated(self.mesh),
+            ),
+        )
         self.eval_step = jax.jit(_eval_step_fn(self))
         self.forward = jax.jit(_forward_fn(self))
         self.sample = jax.jit(_sample_fn(self))
 
     def init(self, seed: int | None = None):
-        """Fresh (params, opt_state), from ``seed`` (default: the training seed)."""
+        """Fresh (params, opt_state) on the mesh, from ``seed`` (default: the training seed)."""
         import jax
 
         params = self._init_params(
             jax.random.PRNGKey(self.train_cfg.seed if seed is None else seed)
         )
-        return params, self.tx.init(params)
+        return params, self._init_opt(params)
+
+    def place_state(self, params, opt_state):
+        """Host (numpy) params and optimizer state, e.g. restored from a checkpoint written with
+        any device count -> arrays on this learner's mesh."""
+        return (
+            parallel.place(params, self.param_shardings),
+            parallel.place(opt_state, self.opt_shardings),
+        )
+
+    def shard_batch(self, *arrays):
+        """This process's rows of a batch (numpy trees) -> global arrays sharded on the batch
+        axis over the mesh (the local batch must divide evenly over the local devices)."""
+        return tuple(parallel.place_batch(a, self.mesh) for a in arrays)
 
 
 # The step functions, built around a learner's model (each keeps its former name, so the
@@ -166,11 +212,16 @@ def _loss_fn(learner: Learner):
 def _train_step_fn(learner: Learner):
     import jax
 
-    loss_fn, cfg = _loss_fn(learner), learner.train_cfg
+    loss_fn, cfg, k = _loss_fn(learner), learner.train_cfg, learner.accumulate
+
+    def gradients(params, inputs, actions, mask, rng):
+        if k == 1:
+            return jax.value_and_grad(loss_fn)(params, inputs, actions, mask, rng)
+        return _accumulated_gradients(loss_fn, k, params, (inputs, actions, mask), rng)
 
     def train_step(params, opt_state, step, inputs, actions, mask):
         rng = jax.random.fold_in(learner.base_rng, step)
-        loss, grads = jax.value_and_grad(loss_fn)(params, inputs, actions, mask, rng)
+        loss, grads = gradients(params, inputs, actions, mask, rng)
         updates, opt_state = learner.tx.update(grads, opt_state, params)
         params = jax.tree_util.tree_map(lambda p, u: p + u, params, updates)
         metrics = {
@@ -181,6 +232,30 @@ def _train_step_fn(learner: Learner):
         return params, opt_state, metrics
 
     return train_step
+
+
+def _accumulated_gradients(loss_fn, k: int, params, batch, rng):
+    """Mean loss and gradients over ``k`` micro-batches of ``batch`` (inputs, actions, mask),
+    one after another (``lax.scan``): micro-batch j takes rows j, j + k, ... so each device
+    keeps its own rows."""
+    import jax
+    import jax.numpy as jnp
+
+    def split(x):
+        return x.reshape(x.shape[0] // k, k, *x.shape[1:]).swapaxes(0, 1)
+
+    micro = jax.tree_util.tree_map(split, batch)
+
+    def body(carry, xs):
+        j, (inputs, actions, mask) = xs
+        loss, grads = jax.value_and_grad(loss_fn)(
+            params, inputs, actions, mask, jax.random.fold_in(rng, j)
+        )
+        return jax.tree_util.tree_map(jnp.add, carry, (loss, grads)), None
+
+    zero = (jnp.zeros((), jnp.float32), jax.tree_util.tree_map(jnp.zeros_like, params))
+    (loss, grads), _ = jax.lax.scan(body, zero, (jnp.arange(k), micro))
+    return loss / k, jax.tree_util.tree_map(lambda g: g / k, grads)
 
 
 def _eval_step_fn(learner: Learner):

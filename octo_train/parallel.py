@@ -1,0 +1,164 @@
+"""Every device there is: the device mesh, where arrays live on it, multi-process start-up.
+
+Data parallel with ``jax.sharding``: one mesh axis ``"data"`` over all devices of all processes;
+a batch is sharded on its leading axis (each process contributes its own rows), parameters and
+optimizer state are replicated, or with ``shard_params`` split FSDP-style along one axis of
+every large array (XLA gathers them where a layer needs them). The train step is one jitted
+program over the mesh: XLA inserts the gradient all-reduce.
+
+Multi-process (one process per host, or several on one machine for tests): ``initialize``
+calls ``jax.distributed.initialize`` with the coordinator address, number of processes and
+process id from the arguments or the usual environment variables.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Any
+
+import numpy as np
+
+AXIS = "data"
+FSDP_MIN_SIZE = 2**16  # arrays smaller than this stay replicated under shard_params
+
+
+@dataclasses.dataclass(frozen=True)
+class Topology:
+    """Where a run executes: devices in all, on this process, processes, this process's index,
+    and the backend's platform name."""
+
+    devices: int
+    local_devices: int
+    processes: int
+    process_index: int
+    platform: str
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON values, for run.json and the log."""
+        return dataclasses.asdict(self)
+
+
+def initialize(
+    coordinator: str | None = None, num_processes: int | None = None, process_id: int | None = None
+) -> Topology:
+    """Join a multi-process run when one is asked for, by arguments or by the environment
+    (``OXE_COORDINATOR``/``JAX_COORDINATOR_ADDRESS``, ``OXE_NUM_PROCESSES``/``JAX_NUM_PROCESSES``,
+    ``OXE_PROCESS_ID``/``JAX_PROCESS_ID``); then describe the devices. Safe to call twice."""
+    import jax
+
+    coordinator = coordinator or _env("OXE_COORDINATOR", "JAX_COORDINATOR_ADDRESS")
+    num_processes = num_processes or _int_env("OXE_NUM_PROCESSES", "JAX_NUM_PROCESSES")
+    if process_id is None:
+        process_id = _int_env("OXE_PROCESS_ID", "JAX_PROCESS_ID")
+    if coordinator and (num_processes or 1) > 1 and not _distributed_started():
+        jax.distributed.initialize(
+            coordinator_address=coordinator, num_processes=num_processes, process_id=process_id
+        )
+    return topology()
+
+
+def _env(*names: str) -> str | None:
+    return next((os.environ[n] for n in names if os.environ.get(n)), None)
+
+
+def _int_env(*names: str) -> int | None:
+    value = _env(*names)
+    return int(value) if value is not None else None
+
+
+def _distributed_started() -> bool:
+    from jax._src import distributed  # the public API has no "is initialized" query
+
+    return distributed.global_state.client is not None
+
+
+def topology() -> Topology:
+    """The devices and processes JAX sees now."""
+    import jax
+
+    return Topology(
+        jax.device_count(),
+        jax.local_device_count(),
+        jax.process_count(),
+        jax.process_index(),
+        jax.default_backend(),
+    )
+
+
+def make_mesh():
+    """A 1-D mesh named ``"data"`` over every device of every process."""
+    import jax
+    from jax.sharding import Mesh
+
+    return Mesh(np.array(jax.devices()), (AXIS,))
+
+
+def batch_sharding(mesh):
+    """Leading axis split over the devices, the rest whole."""
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    return NamedSharding(mesh, PartitionSpec(AXIS))
+
+
+def replicated(mesh):
+    """The whole array on every device."""
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    return NamedSharding(mesh, PartitionSpec())
+
+
+def state_shardings(tree, mesh, *, shard_params: bool):
+    """A sharding per leaf of a parameter (or optimizer-state) tree of arrays or shapes:
+    replicated, or with ``shard_params`` the largest axis divisible by the device count split
+    over the mesh for every leaf of at least ``FSDP_MIN_SIZE`` elements."""
+    import jax
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    n = mesh.devices.size
+
+    def one(leaf):
+        shape = tuple(getattr(leaf, "shape", ()))
+        if not shard_params or n == 1 or int(np.prod(shape, dtype=np.int64)) < FSDP_MIN_SIZE:
+            return replicated(mesh)
+        axes = [i for i in np.argsort(shape)[::-1] if shape[i] % n == 0]
+        if not axes:
+            return replicated(mesh)
+        spec = [None] * len(shape)
+        spec[axes[0]] = AXIS
+        return NamedSharding(mesh, PartitionSpec(*spec))
+
+    return jax.tree_util.tree_map(one, tree)
+
+
+def place(tree, shardings):
+    """Put host values (identical on every process, e.g. from the same seed or a checkpoint)
+    onto the mesh with the given shardings; each process supplies its own devices' parts."""
+    import jax
+
+    def one(x, sharding):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree_util.tree_map(one, tree, shardings)
+
+
+def place_batch(tree, mesh):
+    """This process's rows of a global batch (numpy, leading axis = local batch) -> global
+    arrays sharded on the leading axis over the whole mesh."""
+    import jax
+
+    sharding = batch_sharding(mesh)
+    return jax.tree_util.tree_map(
+        lambda x: jax.make_array_from_process_local_data(sharding, np.asarray(x)), tree
+    )
+
+
+def to_host(tree):
+    """Global arrays -> numpy on this process (replicated or gathered from every process)."""
+    import jax
+    from jax.experimental import multihost_utils
+
+    if jax.process_count() == 1:
+        return jax.tree_util.tree_map(np.asarray, jax.device_get(tree))
+    return multihost_utils.process_allgather(tree, tiled=True)
