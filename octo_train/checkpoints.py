@@ -1,5 +1,5 @@
 """Orbax checkpoints of a run (parameters, optimizer state and a JSON metadata item: step,
-stream position, configs, statistics), and merging a pretrained run into a new model for
+stream state, configs, statistics), and merging a pretrained run into a new model for
 finetuning. Orbax writes each checkpoint aside and renames it, so none is ever half-written."""
 
 from __future__ import annotations

@@ -65,8 +65,9 @@ def run_info(
 
 
 def checkpoint_meta(info: dict[str, Any], step: int, stream_state: dict[str, Any]) -> dict:
-    """The JSON metadata item of a checkpoint at ``step``: the step, the stream's position and
-    the CHECKPOINTED_RUN_INFO part of ``info``, as plain JSON values."""
+    """The JSON metadata item of a checkpoint at ``step``: the step, the stream's state
+    (``Stream.state()``: its position and what resumes it without replay) and the
+    CHECKPOINTED_RUN_INFO part of ``info``, as plain JSON values."""
     meta = {
         "step": step,
         "stream": stream_state,

@@ -4,8 +4,10 @@
 run.json or the pretrained run; the learner), the initial state (fresh, resumed from the latest
 checkpoint, or merged from the pretrained run), run.json, the loop (log, validate, checkpoint).
 Each step's randomness is ``fold_in(seed, step)`` and the stream is deterministic, so a run
-resumed from a checkpoint (which holds parameters, optimizer state, step, the stream's position,
-the configs and the normalization statistics) takes the same steps as an uninterrupted one.
+resumed from a checkpoint (which holds parameters, optimizer state, step, the stream's state,
+the configs and the normalization statistics) takes the same steps as an uninterrupted one. The
+stream continues from its saved state (no replay); a checkpoint from before stream states holds
+only the stream's position, and that stream is replayed to it.
 Orbax writes each checkpoint to a temporary folder and renames it, so none is ever half-written.
 
 The learner (model, optimizer, jitted steps) is in ``learner.py``, the stream side in
@@ -103,12 +105,13 @@ class _Run:
 
 @dataclasses.dataclass
 class _State:
-    """Where the loop starts: parameters, optimizer state, step and stream position."""
+    """Where the loop starts: parameters, optimizer state, step and the stream's saved state
+    (None: a fresh stream)."""
 
     params: Any
     opt_state: Any
     start_step: int = 0
-    start_sample: int = 0
+    stream_state: dict[str, Any] | None = None
     reinitialized: list[str] = dataclasses.field(default_factory=list)
 
 
@@ -151,9 +154,9 @@ def train(
     )
     writer = tensorboard_writer(run_dir)
     t_start = time.perf_counter()
-    with Stream(
-        run.manifest, role="train", start_sample=state.start_sample, **stream_kwargs
-    ) as stream:
+    with Stream(run.manifest, role="train", resume=state.stream_state, **stream_kwargs) as stream:
+        if state.stream_state is not None:
+            print(_resumed_note(stream), flush=True)
         done = _loop(run, state, info, mngr, stream, val_batches, writer, progress)
     if writer is not None:
         writer.close()
@@ -240,13 +243,23 @@ def _initial_state(run: _Run, resume: bool) -> tuple[_State, Any]:
     latest = mngr.latest_step() if resume else None
     if latest is not None:
         params, opt_state, meta = restore_checkpoint(mngr, latest, params, opt_state)
-        state = _State(params, opt_state, int(meta["step"]), int(meta["stream"]["samples"]))
+        state = _State(params, opt_state, int(meta["step"]), meta["stream"])
         truncate_metrics(run.run_dir, state.start_step)
     elif resume:  # killed before its first checkpoint: start over, logging each step once
         truncate_metrics(run.run_dir, 0)
     if latest is None and run.init_from:
         state = _finetuning_state(run.learner, params, run.init_from)
     return state, mngr
+
+
+def _resumed_note(stream: Stream) -> str:
+    """The log line that says how the stream got back to the checkpoint's position."""
+    if stream.replayed:
+        return (
+            f"stream: replayed {stream.replayed} samples to the checkpoint's position "
+            "(the checkpoint predates saved stream states)"
+        )
+    return f"stream: restored from the checkpoint's saved state at sample {stream.samples}"
 
 
 def _finetuning_state(learner: Learner, params, init_from: str) -> _State:

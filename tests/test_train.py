@@ -89,6 +89,41 @@ def test_resume_gives_the_same_next_losses(mixed_manifest, tmp_path):
         assert a[step] == b[step], step
 
 
+def test_resume_restores_the_saved_stream_state_and_replays_old_checkpoints(
+    mixed_manifest, tmp_path, capsys, monkeypatch
+):
+    def run(out, steps, resume=False):
+        cfg = TrainConfig(steps=steps, batch_size=2, checkpoint_every=3, eval_every=100, **FAST)
+        T.train(
+            mixed_manifest, str(out), model="dummy", train_cfg=cfg, resume=resume, progress=False
+        )
+        return {r["step"]: r["loss"] for r in read_metrics(str(out))}
+
+    a = run(tmp_path / "a", 6)
+    run(tmp_path / "b", 3)
+    _, meta = checkpoints.restore_params(str(tmp_path / "b"))
+    source = meta["stream"]["source"]
+    assert meta["stream"]["samples"] == 6 == source["emitted"]
+    assert len(source["buffer"]["t"]) == 300  # the shuffle buffer, as frame references
+    capsys.readouterr()
+    b = run(tmp_path / "b", 6, resume=True)
+    out = capsys.readouterr().out
+    assert "stream: restored from the checkpoint's saved state at sample 6" in out
+    assert "replayed" not in out
+    # a checkpoint from before saved stream states holds the position only: replayed
+    real_state = Stream.state
+    monkeypatch.setattr(
+        Stream, "state", lambda self: {k: v for k, v in real_state(self).items() if k != "source"}
+    )
+    run(tmp_path / "c", 3)
+    monkeypatch.undo()
+    capsys.readouterr()
+    c = run(tmp_path / "c", 6, resume=True)
+    assert "stream: replayed 6 samples" in capsys.readouterr().out
+    for step in (4, 5, 6):
+        assert a[step] == b[step] == c[step], step
+
+
 def test_oxe_train_runs_and_its_loss_falls(mixed_manifest, tmp_path):
     out = tmp_path / "run"
     proc = oxe(
@@ -293,12 +328,12 @@ def test_sample_actions_after_overfitting_returns_the_recorded_actions_in_robot_
     M.write_manifest(M.build_manifest(str(mix), str(tmp_path / "std")), str(m))
     run = tmp_path / "run"
     cfg = TrainConfig(
-        steps=500,
+        steps=800,  # early goal fusion memorizes a little slower than late fusion did in 500
         batch_size=12,
         learning_rate=3e-3,
         warmup_steps=20,
         weight_decay=0.0,
-        checkpoint_every=500,
+        checkpoint_every=800,
         eval_every=1000,
         eval_batches=0,
         log_every=50,

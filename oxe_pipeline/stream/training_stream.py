@@ -12,9 +12,15 @@ Composed in one place (``Stream``), in Octo's order:
 
 Determinism: everything random up to the shuffle is drawn in one producer thread from seeded
 generators, in order, including one augmentation seed per sample; the worker threads only
-compute. So a seed gives the same batches every run, whatever the thread timing. Resuming:
-``Stream(..., start_sample=n)`` replays the cheap stages for n samples without decoding a pixel
-and continues exactly where a run that emitted n samples stopped.
+compute. So a seed gives the same batches every run, whatever the thread timing.
+
+Resuming: ``Stream.state()`` is the state of the cheap stages as of the last batch handed to
+the consumer (JSON, no image bytes; ``stream_state.py``): the producer takes a snapshot with
+every batch it makes and the shuffle buffer's changes since the previous one, so batches made
+but not consumed (in the prefetch queue) are taken back out of it. ``Stream(..., resume=state)``
+continues exactly there in about the time a fresh start takes, at any depth (see
+``interleave.SampleSource.restore``). A state holding only ``samples`` (older checkpoints), or
+``start_sample=n``, replays the cheap stages for n samples without decoding a pixel instead.
 
 Memory: the shuffle buffer holds frames whose images are references to the encoded bytes of
 their episode (no copies, no decoded pixels); decoded images exist only for the batches in
@@ -23,6 +29,7 @@ flight. No TensorFlow in the process (its import alone is ~700 MB of RSS).
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import queue
 import threading
@@ -30,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from oxe_pipeline.core.errors import OxeError
+from oxe_pipeline.stream import stream_state
 from oxe_pipeline.stream.batches import allocate_batch, materialize
 from oxe_pipeline.stream.interleave import SampleSource
 from oxe_pipeline.stream.manifest import load_manifest, settings_of
@@ -38,11 +47,18 @@ from oxe_pipeline.stream.manifest import load_manifest, settings_of
 class Stream:
     """An endless iterator of numpy batches in Octo's layout (see ``batches.allocate_batch``).
 
-    role: "train" or "val"; start_sample: resume after that many samples; settings overrides
-    the manifest's stream settings (e.g. batch_size)."""
+    role: "train" or "val"; resume: a ``state()`` to continue from (one with only "samples"
+    is replayed); start_sample: replay that many samples; settings overrides the manifest's
+    stream settings (e.g. batch_size). ``replayed`` counts the samples replayed at start-up."""
 
     def __init__(
-        self, manifest: dict[str, Any], *, role: str = "train", start_sample: int = 0, **overrides
+        self,
+        manifest: dict[str, Any],
+        *,
+        role: str = "train",
+        start_sample: int = 0,
+        resume: dict[str, Any] | None = None,
+        **overrides,
     ):
         self.manifest = manifest
         self.settings = settings_of(manifest, **overrides)
@@ -50,9 +66,16 @@ class Stream:
         seed = self.settings.seed + (0 if role == "train" else 1_000_003)
         self.source = SampleSource(manifest, self.settings, role, seed)
         self.names = [d["name"] for d in manifest["datasets"]]
-        for _ in range(start_sample):  # replay the cheap stages: no image is decoded
-            self.source.next()
-        self.samples = start_sample
+        try:
+            self.samples = self._resume(resume, start_sample)
+        except BaseException:
+            self.source.close()
+            raise
+        # the snapshot of the last consumed batch, and the marks of batches made, not consumed
+        self._lock = threading.Lock()  # held by the producer while it draws a batch
+        self._marks_lock = threading.Lock()
+        self._consumed, _ = self.source.mark()
+        self._inflight: collections.deque = collections.deque()
         self._pool = concurrent.futures.ThreadPoolExecutor(
             max(1, self.settings.workers), thread_name_prefix="oxe-decode"
         )
@@ -60,6 +83,25 @@ class Stream:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._produce, daemon=True, name="oxe-stream")
         self._thread.start()
+
+    def _resume(self, resume: dict[str, Any] | None, start_sample: int) -> int:
+        """Restore the source from ``resume`` or replay it for ``start_sample`` samples (or the
+        ``samples`` of a state without a saved source) -> the samples it has emitted."""
+        self.replayed = 0  # samples replayed at start-up (0 when restored from a state)
+        if resume is not None:
+            _check_resumable(resume, self.role, self.settings.seed)
+            start_sample = int(resume["samples"])
+        if resume is not None and resume.get("source") is not None:
+            self.source.restore(resume["source"])
+            if self.source.emitted != start_sample:
+                raise OxeError(
+                    f"stream state: {self.source.emitted} samples emitted, not {start_sample}"
+                )
+            return start_sample
+        for _ in range(start_sample):  # replay the cheap stages: no image is decoded
+            self.source.next()
+        self.replayed = start_sample
+        return start_sample
 
     def _produce(self) -> None:
         s = self.settings
@@ -73,39 +115,53 @@ class Stream:
                     s.action_horizon,
                 )
                 futures = []
-                for b in range(s.batch_size):
-                    frame, seed = self.source.next()
-                    futures.append(
-                        self._pool.submit(materialize, frame, seed, b, out, s, self.names)
-                    )
+                with self._lock:
+                    for b in range(s.batch_size):
+                        frame, seed = self.source.next()
+                        futures.append(
+                            self._pool.submit(materialize, frame, seed, b, out, s, self.names)
+                        )
+                    mark = self.source.mark()
+                    with self._marks_lock:
+                        self._inflight.append(mark)
                 while not self._stop.is_set():
                     try:
-                        self._queue.put((out, futures), timeout=0.2)
+                        self._queue.put((out, futures, mark), timeout=0.2)
                         break
                     except queue.Full:
                         continue
         except BaseException as exc:  # hand the error to the consumer
-            self._queue.put((exc, None))
+            self._queue.put((exc, None, None))
 
     def __iter__(self):
         return self
 
     def __next__(self) -> dict[str, np.ndarray]:
-        out, futures = self._queue.get()
+        out, futures, mark = self._queue.get()
         if futures is None:
             raise out
         for f in futures:
             f.result()
+        with self._marks_lock:
+            self._inflight.popleft()
+            self._consumed = mark[0]
         self.samples += len(futures)
         return out
 
     def state(self) -> dict[str, Any]:
-        """What a checkpoint needs to resume this stream exactly."""
+        """What a checkpoint needs to resume this stream exactly after the batches consumed so
+        far (JSON; ``source``: the cheap stages' state, see ``stream_state.py``)."""
+        with self._lock, self._marks_lock:
+            refs = self.source.buffer_refs()
+            journals = [journal for _, journal in self._inflight]
+            snapshot = self._consumed
+        stream_state.undo(refs, journals)
         return {
             "role": self.role,
             "samples": self.samples,
             "seed": self.settings.seed,
             "batch_size": self.settings.batch_size,
+            "source": self.source.state(snapshot, refs),
         }
 
     def close(self) -> None:
@@ -124,6 +180,12 @@ class Stream:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _check_resumable(state: dict[str, Any], role: str, seed: int) -> None:
+    for key, ours in (("role", role), ("seed", seed)):
+        if key in state and state[key] != ours:
+            raise OxeError(f"stream state is of {key} {state[key]!r}, this stream's is {ours!r}")
 
 
 def open_stream(manifest_path: str, **kwargs) -> Stream:

@@ -1,0 +1,350 @@
+"""The stream at scale: Octo's 25-dataset mixture (generated small, thousands of shards):
+resuming deep into a run from the saved stream state against a fresh start and the old replay,
+start-up and samples/s against a 1-dataset mixture, RSS and open files over a long run.
+
+Every figure comes with a baseline measured in the same run; each configuration runs in its own
+process (``python -m benchmarks.bench_scale_stream worker ...``), so its memory and files are
+its own. Generated data is cached in bench_out/scale_stream/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+from benchmarks.common import BENCH_DIR
+from oxe_pipeline.stream.episodes import OPEN_FILES
+
+SCALE_DIR = os.path.join(BENCH_DIR, "scale_stream")
+EPISODES = 80  # per dataset, one episode per shard: 25 x 80 = 2000 shards
+LENGTH = (8, 14)
+BUFFER = 10_000
+BATCH = 8
+DEPTH_BATCHES = 5_000  # the resume depth: 40k samples
+LONG_BATCHES = 8_000  # the 25-dataset long run (RSS, open files, samples/s)
+ONE_BATCHES = LONG_BATCHES  # the 1-dataset run
+ROUNDS = 3  # start-up runs, alternating 25 and 1 datasets, resumed and fresh
+ONE_DATASET = "bridge_dataset"
+ROLES = ("primary", "wrist")
+
+
+# ----------------------------------------------------------------------------------- data
+
+
+def _names() -> list[tuple[str, float]]:
+    from mixtures import load_mixture
+
+    return [(d.name, d.multiplier) for d in load_mixture("oxe_magic_soup").datasets]
+
+
+def _data() -> str:
+    """The 25 datasets, generated and converted once (64x64 / 32x32 images, 1 episode a shard)."""
+    from oxe_pipeline import convert
+    from oxe_pipeline.synth import samples
+    from standardizers import registry
+
+    data_dir = os.path.join(SCALE_DIR, "std")
+    for name, _ in _names():
+        done = os.path.join(SCALE_DIR, "done", name)
+        if os.path.exists(done):
+            continue
+        raw = os.path.join(SCALE_DIR, "raw")
+        src = samples.generate_dataset(name, raw, episodes={"train": EPISODES}, length=LENGTH)
+        opts = convert.ConvertOptions(
+            progress=False,
+            image_size=(64, 64),
+            wrist_size=(32, 32),
+            episodes_per_shard=1,
+            overwrite=True,
+        )
+        convert.convert(registry.get(name), src, data_dir, opts)
+        os.makedirs(os.path.dirname(done), exist_ok=True)
+        open(done, "w").close()
+    return data_dir
+
+
+def _manifest(data_dir: str, names: list[tuple[str, float]], label: str) -> str:
+    from oxe_pipeline.stream import manifest
+
+    mix = os.path.join(SCALE_DIR, f"{label}.toml")
+    with open(mix, "w") as f:
+        f.write(f'name = "{label}"\n')
+        for name, mult in names:
+            f.write(f'[[datasets]]\nname = "{name}"\nmultiplier = {mult}\n')
+        f.write(
+            f"[stream]\nshuffle_buffer = {BUFFER}\nbatch_size = {BATCH}\n"
+            "image_sizes = {primary = [64, 64], wrist = [32, 32]}\n"
+        )
+    out = os.path.join(SCALE_DIR, f"{label}_manifest.json")
+    manifest.write_manifest(manifest.build_manifest(mix, data_dir), out)
+    return out
+
+
+# -------------------------------------------------------------------------------- workers
+
+
+def _digest(batch: dict) -> str:
+    h = hashlib.sha256()
+    for k in sorted(batch):
+        v = batch[k]
+        h.update(k.encode())
+        h.update(v.astype(str).tobytes() if v.dtype == object else v.tobytes())
+    return h.hexdigest()
+
+
+def _fds(under: str) -> tuple[int, int]:
+    """(open file descriptors of this process, those on files under ``under``)."""
+    total = shard = 0
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            continue
+        total += 1
+        shard += target.startswith(under)
+    return total, shard
+
+
+def _work_long(m: dict, args) -> dict:
+    """Stream ``args.batches`` batches: RSS and open files every 100; at ``args.state_at``
+    consumed batches, the stream's state (written to ``args.out``) and the next batches' digests."""
+    from oxe_pipeline.core import resources
+    from oxe_pipeline.stream import Stream
+
+    data_dir = os.path.dirname(os.path.dirname(m["datasets"][0]["path"]))
+    t0 = time.perf_counter()
+    series, after, t_state, images = [], [], 0.0, 0
+    masks = [f"{part}/pad_mask_dict/image_{r}" for part in ("observation", "task") for r in ROLES]
+    with Stream(m) as s:
+        next(s)
+        first = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        for i in range(1, args.batches):
+            if i == args.state_at:
+                t = time.perf_counter()
+                state = s.state()
+                t_state = time.perf_counter() - t
+                with open(args.out, "w") as f:
+                    json.dump(state, f)
+            b = next(s)
+            images += sum(int(b[k].sum()) for k in masks if k in b)
+            if args.state_at <= i < args.state_at + 3:
+                after.append(_digest(b))
+            if i % 100 == 0:
+                series.append([i, resources.process_rss_mb(), *_fds(data_dir)])
+        dt = time.perf_counter() - t1
+        opened = s.source.files.opened
+    return {
+        "first_batch_s": first,
+        "samples_per_s": (args.batches - 1) * BATCH / dt,
+        "images_per_sample": images / ((args.batches - 1) * BATCH),
+        "series": series,
+        "after_state": after,
+        "state_s": t_state,
+        "shards_opened": opened,
+        "peak_rss_mb": resources.peak_rss_mb(),
+    }
+
+
+def _work_first(m: dict, args) -> dict:
+    """Time to the first batch: fresh, restored from a state file, or replayed to its position."""
+    from oxe_pipeline.stream import Stream
+
+    t0 = time.perf_counter()
+    resume = None
+    if args.state:
+        with open(args.state) as f:
+            resume = json.load(f)
+        if args.replay:  # what an old checkpoint holds: the position only
+            resume = {k: v for k, v in resume.items() if k != "source"}
+    with Stream(m, resume=resume) as s:
+        t_open = time.perf_counter() - t0
+        batches = [next(s) for _ in range(3)]
+        first = time.perf_counter() - t0
+        replayed = s.replayed
+    return {
+        "open_s": t_open,
+        "first_batch_s": first,
+        "digests": [_digest(b) for b in batches],
+        "replayed": replayed,
+    }
+
+
+def worker(argv: list[str]) -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("mode", choices=["long", "first"])
+    p.add_argument("manifest")
+    p.add_argument("--batches", type=int, default=0)
+    p.add_argument("--state-at", type=int, default=-1)
+    p.add_argument("--out", default="")
+    p.add_argument("--state", default="")
+    p.add_argument("--replay", action="store_true")
+    args = p.parse_args(argv)
+    import tensorflow_datasets  # noqa: F401 (its one-time import is no part of the figures)
+
+    from oxe_pipeline.stream import manifest
+
+    t0 = time.perf_counter()
+    m = manifest.load_manifest(args.manifest)  # checks every dataset's fingerprint
+    load_s = time.perf_counter() - t0
+    out = (_work_long if args.mode == "long" else _work_first)(m, args)
+    print(json.dumps({"load_manifest_s": load_s, **out}))
+
+
+def _run_worker(*args: str) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-m", "benchmarks.bench_scale_stream", "worker", *args],
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, PYTHONWARNINGS="ignore"),
+    )
+    if out.returncode != 0:
+        raise RuntimeError(f"worker {args} failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["worker"]:
+    worker(sys.argv[2:])
+
+
+# ------------------------------------------------------------------------------ the bench
+
+
+def _slope(series: list, since: int) -> float:
+    """Least-squares slope of RSS in MB per 1000 batches over the points from batch ``since``."""
+    pts = [(i, rss) for i, rss, *_ in series if i >= since]
+    mx = statistics.fmean(i for i, _ in pts)
+    my = statistics.fmean(r for _, r in pts)
+    var = sum((i - mx) ** 2 for i, _ in pts)
+    return 1000 * sum((i - mx) * (r - my) for i, r in pts) / var
+
+
+def _median(runs: list[dict], key: str) -> float:
+    return statistics.median(r[key] for r in runs)
+
+
+def run():
+    t0 = time.perf_counter()
+    data_dir = _data()
+    names = _names()
+    m25 = _manifest(data_dir, names, "soup25")
+    m1 = _manifest(data_dir, [(ONE_DATASET, 1.0)], "one")
+    shards = {
+        n: sum(".tfrecord-" in f for f in os.listdir(p))
+        for n, p in ((d["name"], d["path"]) for d in json.load(open(m25))["datasets"])
+    }
+    yield (
+        f"Octo's oxe_magic_soup: {len(shards)} datasets generated in their real schemas "
+        f"({EPISODES} episodes of {LENGTH[0]}-{LENGTH[1]} steps each, 64x64 / 32x32 images, one "
+        f"episode a shard: {sum(shards.values())} shards; data ready after "
+        f"{time.perf_counter() - t0:.0f} s); shuffle buffer {BUFFER}, batch {BATCH}"
+    )
+    state_file = os.path.join(SCALE_DIR, "state.json")
+    depth = DEPTH_BATCHES * BATCH
+    long = _run_worker(
+        "long", m25, "--batches", str(LONG_BATCHES), "--state-at", str(DEPTH_BATCHES),
+        "--out", state_file,
+    )  # fmt: skip
+    one = _run_worker("long", m1, "--batches", str(ONE_BATCHES))
+    fresh25, fresh1, restored, replayed = [], [], [], []
+    for _ in range(ROUNDS):  # alternating, so a slow spell of the shared machine hits all
+        fresh25.append(_run_worker("first", m25))
+        fresh1.append(_run_worker("first", m1))
+        restored.append(_run_worker("first", m25, "--state", state_file))
+        replayed.append(_run_worker("first", m25, "--state", state_file, "--replay"))
+    exact = all(r["digests"] == long["after_state"] for r in restored + replayed)
+    assert exact, "a resumed stream gave other batches than the uninterrupted one"
+    assert all(r["replayed"] == 0 for r in restored) and all(
+        r["replayed"] == depth for r in replayed
+    )
+    yield from _resume_lines(depth, state_file, long, fresh25, restored, replayed)
+    yield from _scale_lines(shards, long, one, fresh25, fresh1)
+    yield from _memory_lines(shards, long, one)
+
+
+def _resume_lines(depth, state_file, long, fresh, restored, replayed):
+    with open(state_file) as f:
+        state = json.load(f)
+    held = len(state["source"]["buffer"]["t"])
+    f0, r0, p0 = (_median(x, "first_batch_s") for x in (fresh, restored, replayed))
+    o0, q0 = _median(fresh, "open_s"), _median(restored, "open_s")
+    per_sample = max(p0 - f0, 0.0) / depth  # what the replay adds per sample of depth
+    yield (
+        f"(a) resuming after {depth} samples ({DEPTH_BATCHES} batches; medians of {ROUNDS} "
+        "runs, each its own process, from before the stream is built to the first batch)"
+    )
+    yield (
+        f"  restored from the saved state: first batch after {r0:.2f} s, a fresh start "
+        f"{f0:.2f} s -> {r0 / f0:.2f}x a fresh start; the old replay to the same depth "
+        f"{p0:.2f} s -> restoring is {p0 / r0:.1f}x faster; of it, building the stream "
+        f"(opening the datasets, reading the state file, restoring): {q0:.2f} s, {o0:.2f} s fresh"
+    )
+    yield (
+        f"  the replay grows with depth (+{per_sample * 1e6:.0f} us a sample: about "
+        f"{f0 + per_sample * 320_000:.0f} s at 320k samples, "
+        f"{(f0 + per_sample * 320_000) / r0:.0f}x the restore); the restore does not (it reads "
+        "the state and a few episodes; the buffer's frames are rebuilt as they leave it)"
+    )
+    yield (
+        f"  the state: {os.path.getsize(state_file) / 1e6:.2f} MB of JSON for {held} buffered "
+        f"frame references, taken in {long['state_s'] * 1000:.0f} ms; the next 3 batches equal "
+        "the uninterrupted stream's (restored and replayed)"
+    )
+
+
+def _scale_lines(shards, long, one, fresh25, fresh1):
+    n = len(shards)
+    yield (
+        f"(b) start-up and throughput: {n} datasets ({sum(shards.values())} shards) against "
+        f"1 ({ONE_DATASET}, {shards[ONE_DATASET]} shards), same buffer and batch"
+    )
+    o25, o1 = _median(fresh25, "open_s"), _median(fresh1, "open_s")
+    f25, f1 = _median(fresh25, "first_batch_s"), _median(fresh1, "first_batch_s")
+    l25, l1 = _median(fresh25, "load_manifest_s"), _median(fresh1, "load_manifest_s")
+    yield (
+        f"  opening the stream (record indexes, no shard scanned): {o25:.2f} s vs {o1:.2f} s "
+        f"-> {o25 / o1:.1f}x for {n}x the datasets ({(o25 - o1) / (n - 1) * 1000:.0f} ms a "
+        "dataset more)"
+    )
+    yield (
+        f"  first batch (opening + filling the {BUFFER}-frame buffer + 3 batches): {f25:.2f} s "
+        f"vs {f1:.2f} s -> {f25 / f1:.2f}x; load_manifest with fingerprint checks: "
+        f"{l25 * 1000:.0f} ms vs {l1 * 1000:.0f} ms"
+    )
+    s25, s1 = long["samples_per_s"], one["samples_per_s"]
+    i25, i1 = long["images_per_sample"], one["images_per_sample"]
+    yield (
+        f"  samples/s over {LONG_BATCHES} batches: {s25:.0f} vs {s1:.0f} -> {s25 / s1:.2f}x; "
+        f"the mixture decodes {i25:.2f} images a sample (wrist cameras), {ONE_DATASET} "
+        f"{i1:.2f}: images/s {s25 * i25:.0f} vs {s1 * i1:.0f} -> {s25 * i25 / (s1 * i1):.2f}x"
+    )
+
+
+def _memory_lines(shards, long, one):
+    series = long["series"]
+    half = LONG_BATCHES // 2
+    slope, slope1 = _slope(series, half), _slope(one["series"], ONE_BATCHES // 2)
+    most, most1 = max(p[2] for p in series), max(p[2] for p in one["series"])
+    yield (
+        f"(c) memory and files over {LONG_BATCHES} batches ({LONG_BATCHES * BATCH} samples, "
+        f"{LONG_BATCHES * BATCH / BUFFER:.0f} buffer turnovers) of the {len(shards)}-dataset mix"
+    )
+    yield (
+        f"  RSS {series[0][1]:.0f} MB at batch 100 -> {series[-1][1]:.0f} MB at the end "
+        f"(peak {long['peak_rss_mb']:.0f} MB; the 1-dataset run's peak "
+        f"{one['peak_rss_mb']:.0f} MB -> {long['peak_rss_mb'] / one['peak_rss_mb']:.2f}x); slope "
+        f"over the second half {slope:+.2f} MB per 1000 batches (1-dataset run {slope1:+.2f})"
+    )
+    yield (
+        f"  open files: at most {most} (the 1-dataset run: {most1} -> {most / most1:.2f}x), of "
+        f"them shard files at most {max(p[3] for p in series)} (the LRU's limit is "
+        f"{OPEN_FILES}) while {sum(shards.values())} shards were read "
+        f"({long['shards_opened']} opens; at batch 100: {series[0][2]} files, at the end "
+        f"{series[-1][2]})"
+    )
