@@ -162,3 +162,60 @@ def to_host(tree):
     if jax.process_count() == 1:
         return jax.tree_util.tree_map(np.asarray, jax.device_get(tree))
     return multihost_utils.process_allgather(tree, tiled=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class ParallelConfig:
+    """How a run spreads: a multi-process run's coordinator (HOST:PORT), process count and this
+    process's id (None: from the environment, see ``initialize``); shard_params: FSDP-style
+    parameter and optimizer-state sharding; accumulate: micro-batches per step."""
+
+    coordinator: str | None = None
+    num_processes: int | None = None
+    process_id: int | None = None
+    shard_params: bool = False
+    accumulate: int = 1
+
+
+def batch_layout(global_batch: int, topo: Topology, accumulate: int = 1) -> dict[str, Any]:
+    """How a global batch divides: per process, per device, per micro-batch and device; raises
+    ValueError when it does not divide evenly."""
+    per_micro = topo.devices * max(1, accumulate)
+    if global_batch % per_micro:
+        raise ValueError(
+            f"global batch {global_batch} does not divide over {topo.devices} device(s) x "
+            f"{accumulate} micro-batch(es): use a multiple of {per_micro}"
+        )
+    return {
+        **topo.as_dict(),
+        "global_batch": global_batch,
+        "per_process_batch": global_batch // topo.processes,
+        "per_device_batch": global_batch // topo.devices,
+        "accumulate": max(1, accumulate),
+        "micro_batch_per_device": global_batch // per_micro,
+    }
+
+
+def describe(layout: dict[str, Any]) -> str:
+    """One line for the log: devices, processes, global and per-device batch."""
+    acc = (
+        f", {layout['accumulate']} micro-batches of {layout['micro_batch_per_device']} per device"
+        if layout["accumulate"] > 1
+        else ""
+    )
+    return (
+        f"devices: {layout['devices']} x {layout['platform']} in {layout['processes']} "
+        f"process(es) (this one: {layout['process_index']}, {layout['local_devices']} local); "
+        f"global batch {layout['global_batch']}, {layout['per_process_batch']} per process, "
+        f"{layout['per_device_batch']} per device{acc}"
+    )
+
+
+def barrier(name: str) -> None:
+    """Wait until every process reaches ``name`` (nothing to wait for with one process)."""
+    import jax
+
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from octo_train import parallel
 from octo_train.checkpoints import (
     checkpoint_manager,
     merge_pretrained,
@@ -101,6 +102,18 @@ class _Run:
     learner: Learner
     init_from: str | None
     continuing: bool  # resuming a run that has its run.json
+    layout: dict[str, Any]  # devices, processes and how the batch divides (parallel.py)
+
+    @property
+    def primary(self) -> bool:
+        """Whether this process writes the run's files (process 0 of a multi-process run)."""
+        return self.layout["process_index"] == 0
+
+    @property
+    def rows(self) -> tuple[int, int]:
+        """This process's rows of every global batch."""
+        n = self.layout["per_process_batch"]
+        return self.layout["process_index"] * n, (self.layout["process_index"] + 1) * n
 
 
 @dataclasses.dataclass
@@ -138,21 +151,31 @@ def train(
     init_from: str | None = None,
     progress: bool = True,
     stream_overrides: dict[str, Any] | None = None,
+    parallel_cfg: parallel.ParallelConfig | None = None,
 ) -> TrainResult:
     """Train on ``manifest_path`` into ``run_dir`` (see module docstring) -> its TrainResult.
 
     model: a size name (default octo-tiny; with ``init_from``, the pretrained run's own size, the
-    only one whose transformer can be kept)."""
+    only one whose transformer can be kept); parallel_cfg: processes, parameter sharding and
+    gradient accumulation (default: this process alone, over all its devices)."""
     import jax
 
-    run = _set_up(manifest_path, run_dir, model, model_overrides, train_cfg, resume, init_from)
+    pcfg = parallel_cfg or parallel.ParallelConfig()
+    run = _set_up(
+        manifest_path, run_dir, model, model_overrides, train_cfg, resume, init_from, pcfg
+    )
+    print(parallel.describe(run.layout), flush=True)
     state, mngr = _initial_state(run, resume)
     info = _record_run(run, state)
-    stream_kwargs = {"batch_size": run.train_cfg.batch_size, **(stream_overrides or {})}
+    stream_kwargs = {
+        "batch_size": run.train_cfg.batch_size,
+        "rows": run.rows,
+        **(stream_overrides or {}),
+    }
     val_batches = validation_batches(
         run.manifest, run.spec, run.encoder, run.train_cfg, stream_kwargs
     )
-    writer = tensorboard_writer(run_dir)
+    writer = tensorboard_writer(run_dir) if run.primary else None
     t_start = time.perf_counter()
     with Stream(run.manifest, role="train", resume=state.stream_state, **stream_kwargs) as stream:
         if state.stream_state is not None:
@@ -185,15 +208,23 @@ def _set_up(
     train_cfg: TrainConfig | None,
     resume: bool,
     init_from: str | None,
+    pcfg: parallel.ParallelConfig,
 ) -> _Run:
-    """The configs (from the arguments, a resumed run's run.json or the pretrained run), the
-    text encoder, the spec and the learner; refuses to overwrite a run without ``resume``."""
+    """The devices (joining a multi-process run when asked), the configs (from the arguments, a
+    resumed run's run.json or the pretrained run), the text encoder, the spec and the learner;
+    refuses to overwrite a run without ``resume``."""
+    topo = parallel.initialize(pcfg.coordinator, pcfg.num_processes, pcfg.process_id)
     train_cfg = train_cfg or TrainConfig()
+    try:
+        layout = parallel.batch_layout(train_cfg.batch_size, topo, pcfg.accumulate)
+    except ValueError as exc:
+        raise OxeError(f"--batch-size: {exc}") from None
     if train_cfg.text_encoder is None:  # (a resumed run takes its own from run.json below)
         pre = pretrained_text_encoder(init_from) if init_from else None
         train_cfg = dataclasses.replace(train_cfg, text_encoder=pre or "use")
     manifest = load_manifest(manifest_path)
-    continuing = _open_run_dir(run_dir, resume)
+    continuing = _open_run_dir(run_dir, resume, primary=topo.process_index == 0)
+    parallel.barrier("run dir checked")  # nobody writes the run dir before all have looked
     if continuing:
         model, model_overrides, train_cfg, init_from = resumed_settings(
             run_dir, train_cfg, init_from
@@ -203,7 +234,9 @@ def _set_up(
     cfg = model_config(model or "octo-tiny", **(model_overrides or {}))
     encoder = text_encoder(train_cfg.text_encoder)
     spec = spec_from_manifest(manifest, encoder.dim)
-    learner = Learner(cfg, spec, train_cfg)
+    learner = Learner(
+        cfg, spec, train_cfg, shard_params=pcfg.shard_params, accumulate=pcfg.accumulate
+    )
     return _Run(
         manifest_path,
         run_dir,
@@ -215,15 +248,16 @@ def _set_up(
         learner,
         init_from,
         continuing,
+        layout,
     )
 
 
-def _open_run_dir(run_dir: str, resume: bool) -> bool:
+def _open_run_dir(run_dir: str, resume: bool, primary: bool = True) -> bool:
     """Create ``run_dir`` if missing -> whether it holds a run to continue; a run there without
-    ``resume`` is refused (OxeError)."""
+    ``resume`` is refused (OxeError; by the primary process, the one that writes it)."""
     os.makedirs(run_dir, exist_ok=True)
     run_file = os.path.join(run_dir, RUN_FILE)
-    if os.path.exists(run_file) and not resume:
+    if os.path.exists(run_file) and not resume and primary:
         raise OxeError(
             f"{run_dir} already holds a run; pass --resume to continue it or choose another --out"
         )
@@ -244,8 +278,9 @@ def _initial_state(run: _Run, resume: bool) -> tuple[_State, Any]:
     if latest is not None:
         params, opt_state, meta = restore_checkpoint(mngr, latest, params, opt_state)
         state = _State(params, opt_state, int(meta["step"]), meta["stream"])
-        truncate_metrics(run.run_dir, state.start_step)
-    elif resume:  # killed before its first checkpoint: start over, logging each step once
+        if run.primary:
+            truncate_metrics(run.run_dir, state.start_step)
+    elif resume and run.primary:  # killed before its first checkpoint: start over, log once
         truncate_metrics(run.run_dir, 0)
     if latest is None and run.init_from:
         state = _finetuning_state(run.learner, params, run.init_from)
@@ -267,7 +302,7 @@ def _finetuning_state(learner: Learner, params, init_from: str) -> _State:
     state; the re-initialized paths are listed on stdout."""
     pre_params, _ = restore_params(init_from)
     params, kept, reinit = merge_pretrained(params, pre_params)
-    opt_state = learner.tx.init(params)
+    params, opt_state = learner.place_state(params, learner.tx.init(params))
     print(
         f"finetuning from {init_from}: kept {len(kept)} pretrained tensors, re-initialized {len(reinit)}:"
     )
@@ -288,7 +323,8 @@ def _record_run(run: _Run, state: _State) -> dict[str, Any]:
         run.init_from,
         state.reinitialized,
     )
-    if not run.continuing:
+    info["parallel"] = run.layout
+    if not run.continuing and run.primary:
         write_run(run.run_dir, info)
     return info
 
@@ -314,13 +350,17 @@ def _loop(
         initial=state.start_step,
         desc=f"train {run.cfg.name}",
         unit="step",
-        disable=not show_progress,
+        disable=not show_progress or not run.primary,
         dynamic_ncols=True,
     )
     done = _Progress(t_log=time.perf_counter())
     params, opt_state = state.params, state.opt_state
     for step in range(state.start_step, cfg.steps):
-        inputs, actions, mask = prepare(next(stream), run.spec, run.encoder)
+        # this process's rows, placed on the mesh while the previous step still runs (steps
+        # are dispatched asynchronously; the host waits for metrics only at log steps)
+        inputs, actions, mask = run.learner.shard_batch(
+            *prepare(next(stream), run.spec, run.encoder)
+        )
         params, opt_state, metrics = run.learner.train_step(
             params, opt_state, step, inputs, actions, mask
         )
@@ -369,7 +409,8 @@ def _log_step(
         done.val_loss = _validation_loss(run.learner, params, val_batches)
         record["val_loss"] = done.val_loss
         done.t_log = time.perf_counter()  # evaluation time is not training throughput
-    log_metrics(run.run_dir, writer, record)
+    if run.primary:
+        log_metrics(run.run_dir, writer, record)
     bar.set_postfix(loss=f"{loss:.4f}", lr=f"{record['lr']:.2e}", sps=f"{rate:.1f}")
 
 
@@ -379,7 +420,7 @@ def _validation_loss(learner: Learner, params, batches: list[Prepared]) -> float
 
     rng = jax.random.PRNGKey(12345)  # the same noise every evaluation
     losses = [
-        float(learner.eval_step(params, i, a, m, jax.random.fold_in(rng, j)))
+        float(learner.eval_step(params, *learner.shard_batch(i, a, m), jax.random.fold_in(rng, j)))
         for j, (i, a, m) in enumerate(batches)
     ]
     return float(np.mean(losses))

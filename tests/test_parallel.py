@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 
+from oxe_cli import OXE
 from storage_servers import free_port
 
 WORKER = os.path.join(os.path.dirname(__file__), "parallel_worker.py")
@@ -64,3 +65,70 @@ def test_two_processes_train_together():
         outs.append(json.loads(stdout.strip().splitlines()[-1]))
     assert outs[0]["devices"] == 2 and outs[0]["losses"] == outs[1]["losses"]
     assert _close(outs[0]["losses"], _run(1, "local")["losses"])
+
+
+TRAIN = ["--config", "dummy", "--batch-size", "8", "--text-encoder", "hash", "--log-every", "1"]
+
+
+def _train(manifest: str, out, steps: int, devices: int = 1, *extra: str) -> str:
+    cmd = [*OXE, "train", manifest, "--out", str(out), "--steps", str(steps), *TRAIN, *extra]
+    proc = subprocess.run(cmd, env=_env(devices), capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+def _losses(run) -> list[float]:
+    with open(os.path.join(run, "metrics.jsonl")) as f:
+        return [json.loads(line)["loss"] for line in f]
+
+
+def test_oxe_train_over_devices_and_processes_and_resume_elsewhere(mixed_manifest, tmp_path):
+    """The same run (global batch 8) on 1 device, on 2, and on 2 processes gives the same
+    losses; the 2-process checkpoint resumes in a 1-process run with the same next losses."""
+    straight = tmp_path / "one_device"
+    _train(mixed_manifest, straight, 6, 1)
+    two = tmp_path / "two_devices"
+    out = _train(mixed_manifest, two, 4, 2)
+    assert "devices: 2 x cpu in 1 process(es)" in out and "4 per device" in out
+    with open(two / "run.json") as f:
+        assert json.load(f)["parallel"]["devices"] == 2
+    assert _close(_losses(straight)[:4], _losses(two))
+
+    shared = tmp_path / "two_processes"
+    port = str(free_port())
+    procs = [
+        subprocess.Popen(
+            [
+                *OXE,
+                "train",
+                mixed_manifest,
+                "--out",
+                str(shared),
+                "--steps",
+                "4",
+                *TRAIN,
+                "--checkpoint-every",
+                "4",
+                "--coordinator",
+                f"127.0.0.1:{port}",
+                "--num-processes",
+                "2",
+                "--process-id",
+                str(i),
+            ],
+            env=_env(1),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
+    for p in procs:
+        stdout, stderr = p.communicate(timeout=TIMEOUT_S)
+        assert p.returncode == 0, stderr
+    assert "in 2 process(es)" in stdout
+    assert _close(_losses(straight)[:4], _losses(shared))
+    _train(
+        mixed_manifest, shared, 6, 1, "--resume"
+    )  # one process, one device, from their checkpoint
+    assert _close(_losses(straight), _losses(shared))

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import sys
 
 import click
 
@@ -48,42 +50,44 @@ from oxe_pipeline.app.cli_options import echo_json
     type=click.Path(exists=True, file_okay=False),
     help="Finetune: start from this run's parameters.",
 )
+@click.option(
+    "--coordinator",
+    help="Multi-process: the coordinator's HOST:PORT (or $OXE_COORDINATOR / $JAX_COORDINATOR_ADDRESS).",
+)
+@click.option("--num-processes", type=click.IntRange(min=1), help="Multi-process: how many.")
+@click.option("--process-id", type=click.IntRange(min=0), help="Multi-process: this one's index.")
+@click.option(
+    "--shard-params", is_flag=True, help="Shard parameters and optimizer state (FSDP-style)."
+)
+@click.option(
+    "--accumulate",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Gradient accumulation: micro-batches per step.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the final summary as JSON.")
-def train(
-    manifest_path,
-    run_dir,
-    model,
-    steps,
-    batch_size,
-    learning_rate,
-    warmup_steps,
-    eval_every,
-    checkpoint_every,
-    log_every,
-    text_encoder,
-    seed,
-    resume,
-    init_from,
-    as_json,
-):
-    """Train (or finetune) the Octo policy on MANIFEST's stream."""
+def train(manifest_path, run_dir, model, resume, init_from, as_json, **opts):
+    """Train (or finetune) the Octo policy on MANIFEST's stream, over every device (and, with
+    --coordinator/--num-processes/--process-id, every process)."""
     from octo_train.config import TrainConfig  # lazily: octo_train loads JAX and Flax (~2.5 s)
+    from octo_train.parallel import ParallelConfig  # lazily: JAX, as above
     from octo_train.train import train as run_training  # lazily: JAX and Flax, as above
 
-    cfg = TrainConfig(
-        steps=steps,
-        batch_size=batch_size,
-        learning_rate=learning_rate,
-        warmup_steps=warmup_steps,
-        eval_every=eval_every,
-        checkpoint_every=checkpoint_every,
-        log_every=log_every,
-        seed=seed,
-        text_encoder=text_encoder,
-    )
-    result = run_training(
-        manifest_path, run_dir, model=model, train_cfg=cfg, resume=resume, init_from=init_from
-    )
+    pcfg = ParallelConfig(**{k: opts.pop(k) for k in _PARALLEL_KEYS})
+    cfg = TrainConfig(**opts)
+    # with --json, stdout carries the JSON alone: the run's log lines go to stderr
+    log = contextlib.redirect_stdout(sys.stderr) if as_json else contextlib.nullcontext()
+    with log:
+        result = run_training(
+            manifest_path,
+            run_dir,
+            model=model,
+            train_cfg=cfg,
+            resume=resume,
+            init_from=init_from,
+            parallel_cfg=pcfg,
+        )
     if as_json:
         echo_json({**dataclasses.asdict(result), "run_dir": run_dir})
         return
@@ -92,6 +96,9 @@ def train(
         f"trained {result.model} for {result.steps} steps: loss {result.first_loss:.4f} -> {result.last_loss:.4f}{val}; {result.samples_per_s:.1f} samples/s"
     )
     click.echo(f"  run: {run_dir} (checkpoints, metrics.jsonl, tensorboard/)")
+
+
+_PARALLEL_KEYS = ("coordinator", "num_processes", "process_id", "shard_params", "accumulate")
 
 
 @click.command()

@@ -48,8 +48,11 @@ class Stream:
     """An endless iterator of numpy batches in Octo's layout (see ``batches.allocate_batch``).
 
     role: "train" or "val"; resume: a ``state()`` to continue from (one with only "samples"
-    is replayed); start_sample: replay that many samples; settings overrides the manifest's
-    stream settings (e.g. batch_size). ``replayed`` counts the samples replayed at start-up."""
+    is replayed); start_sample: replay that many samples; rows: (start, stop) to decode only
+    those rows of every batch (a process's part of a multi-process run: every process runs the
+    same cheap stages, so the global batches are the same whatever the process count, and each
+    decodes only its own rows); settings overrides the manifest's stream settings (e.g.
+    batch_size, the global batch). ``replayed`` counts the samples replayed at start-up."""
 
     def __init__(
         self,
@@ -58,11 +61,17 @@ class Stream:
         role: str = "train",
         start_sample: int = 0,
         resume: dict[str, Any] | None = None,
+        rows: tuple[int, int] | None = None,
         **overrides,
     ):
         self.manifest = manifest
         self.settings = settings_of(manifest, **overrides)
         self.role = role
+        self.rows = (0, self.settings.batch_size) if rows is None else (int(rows[0]), int(rows[1]))
+        if not 0 <= self.rows[0] < self.rows[1] <= self.settings.batch_size:
+            raise OxeError(
+                f"stream rows {self.rows} do not lie in a batch of {self.settings.batch_size}"
+            )
         seed = self.settings.seed + (0 if role == "train" else 1_000_003)
         self.source = SampleSource(manifest, self.settings, role, seed)
         self.names = [d["name"] for d in manifest["datasets"]]
@@ -105,22 +114,26 @@ class Stream:
 
     def _produce(self) -> None:
         s = self.settings
+        start, stop = self.rows
         try:
             while not self._stop.is_set():
                 out = allocate_batch(
                     s,
-                    s.batch_size,
+                    stop - start,
                     self.manifest["action_dim"],
                     self.manifest["proprio_dim"],
                     s.action_horizon,
                 )
                 futures = []
                 with self._lock:
-                    for b in range(s.batch_size):
+                    for b in range(s.batch_size):  # every row is drawn; only ours is decoded
                         frame, seed = self.source.next()
-                        futures.append(
-                            self._pool.submit(materialize, frame, seed, b, out, s, self.names)
-                        )
+                        if start <= b < stop:
+                            futures.append(
+                                self._pool.submit(
+                                    materialize, frame, seed, b - start, out, s, self.names
+                                )
+                            )
                     mark = self.source.mark()
                     with self._marks_lock:
                         self._inflight.append(mark)
@@ -145,7 +158,7 @@ class Stream:
         with self._marks_lock:
             self._inflight.popleft()
             self._consumed = mark[0]
-        self.samples += len(futures)
+        self.samples += self.settings.batch_size
         return out
 
     def state(self) -> dict[str, Any]:
