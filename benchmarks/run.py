@@ -9,7 +9,15 @@ import time
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 
-BENCHES = ["bench_startup", "bench_stats", "bench_stream", "bench_memory", "bench_train"]
+BENCHES = [
+    "bench_startup",
+    "bench_stats",
+    "bench_convert",
+    "bench_stream",
+    "bench_scale_stream",
+    "bench_memory",
+    "bench_train",
+]
 
 
 def main(argv: list[str]) -> int:

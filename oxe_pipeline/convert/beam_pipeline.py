@@ -3,9 +3,15 @@ their statistics merged per split into the staging folder; a worker's failure co
 error it reported. Beam is imported only when a pipeline is built or run.
 
 The pipeline keeps to the transforms every Beam runner executes (the DirectRunner, Dask,
-Dataflow, Flink, Spark): Create, Reshuffle, ParDo, GroupByKey and Map. The statistics are merged
-in a Map after a GroupByKey, in the plan's shard order, rather than by a CombineFn, so that the
-merge order, and with it every byte of the statistics, does not depend on the runner."""
+Dataflow, Flink, Spark): Create, Reshuffle, ParDo, GroupByKey and Map:
+``Create(pieces) -> Reshuffle -> ParDo(convert a piece)``, and where a unit was split,
+``-> GroupByKey(shard) -> Map(assemble the shard)``. Its elements are pieces of units
+(``convert.pieces``): with several workers and few units a unit is split into pieces of about
+PIECE_EPISODES episodes, so that a few units still spread evenly, and its shard is assembled
+from their parts; otherwise a piece is a whole unit. Each unit's statistics are saved by its
+worker and merged per split, in the plan's shard order, by the launching process once the
+pipeline is done (rather than by a CombineFn), so that the merge order, and with it every byte
+of the statistics, does not depend on the runner."""
 
 from __future__ import annotations
 
@@ -15,10 +21,17 @@ from collections.abc import Sequence
 from oxe_pipeline import stats
 from oxe_pipeline.convert.episode import EpisodeConverter
 from oxe_pipeline.convert.options import ConvertOptions
+from oxe_pipeline.convert.pieces import (
+    PIECE_EPISODES,
+    SPLIT_BELOW_UNITS,
+    WorkPiece,
+    assemble_unit,
+    convert_piece,
+    plan_pieces,
+)
 from oxe_pipeline.convert.staging import FAILURE_FILE
 from oxe_pipeline.convert.units import (
     WorkUnit,
-    convert_unit,
     save_accumulator,
     split_stats_path,
     unit_statistics,
@@ -38,26 +51,33 @@ def run_pipeline(
     options: ConvertOptions,
 ) -> None:
     """Run every unit (finished ones only hand their saved statistics on) with the options' Beam
-    runner, leaving shards, done markers and per-split statistics in ``staging_dir``.
+    runner, leaving shards, done markers and per-split statistics in ``staging_dir``. With
+    several workers and a local staging folder a unit runs as pieces (``convert.pieces``).
 
     Raises the EpisodeError or OutputError a worker reported in the failure file, else an
     OutputError naming the pipeline's own failure."""
     import apache_beam as beam
     from apache_beam.options.pipeline_options import PipelineOptions
 
-    args = runner_args(options, len(units))
+    pieces = plan_pieces(units, _piece_episodes(options, len(units), staging_dir))
+    args = runner_args(options, len(pieces))
     pipeline = None
     try:
         pipeline = beam.Pipeline(options=PipelineOptions(args))
         with pipeline:
-            (
+            converted = (
                 pipeline
-                | "Units" >> beam.Create(units)
+                | "Pieces" >> beam.Create(pieces)
                 | "Spread" >> beam.Reshuffle()
-                | "Convert" >> beam.ParDo(_make_dofn(converter, staging_dir, fingerprint))
-                | "BySplit" >> beam.GroupByKey()
-                | "WriteStatistics" >> beam.Map(_write_split_statistics, staging_dir)
+                | "Convert" >> beam.ParDo(_convert_dofn(converter, staging_dir, fingerprint))
             )
+            if any(p.count > 1 for p in pieces):  # units of several pieces: assemble them
+                name = converter.std.name
+                (
+                    converted
+                    | "ByShard" >> beam.GroupByKey()
+                    | "Assemble" >> beam.Map(_assemble, name, staging_dir, fingerprint)
+                )
     except Exception as exc:
         _raise_reported_failure(staging_dir)
         if isinstance(exc, OxeError):
@@ -68,15 +88,27 @@ def run_pipeline(
         ) from exc
     finally:
         _release_runner(getattr(pipeline, "result", None))
+    write_split_statistics(converter.std.name, units, staging_dir)
 
 
-def runner_args(options: ConvertOptions, num_units: int) -> list[str]:
+def _piece_episodes(options: ConvertOptions, num_units: int, staging_dir: str) -> int | None:
+    """Episodes per piece for this run, None to run units whole: units are split only where a
+    runner has several workers to share few units (under SPLIT_BELOW_UNITS; more spread by
+    themselves, and every piece costs the runner a task) and the staging folder is local (parts
+    on an object store would cost a round trip more each)."""
+    if num_units >= SPLIT_BELOW_UNITS or files.is_url(staging_dir):
+        return None
+    return PIECE_EPISODES if _several_workers(options) else None
+
+
+def runner_args(options: ConvertOptions, num_pieces: int) -> list[str]:
     """The Beam arguments of a run: ``--runner`` (a short name Beam does not register, such as
     DaskRunner, as its class path) and the options' pass-through arguments.
 
-    On Dask each unit gets its own partition unless the arguments set a partitioning: the
-    DaskRunner turns Create into a dask.bag of 128 elements per partition and Reshuffle into
-    nothing, which would leave a whole conversion to one worker."""
+    On Dask each piece (each unit, when units are not split) gets its own partition unless the
+    arguments set a partitioning: the DaskRunner turns Create into a dask.bag of 128 elements
+    per partition and Reshuffle into nothing, which would leave a whole conversion to one
+    worker."""
     runner = RUNNER_PATHS.get(options.runner, options.runner)
     args = [f"--runner={runner}", *options.pipeline_args]
     if runner == RUNNER_PATHS["DaskRunner"]:
@@ -85,8 +117,19 @@ def runner_args(options: ConvertOptions, num_units: int) -> list[str]:
             a.startswith(("--dask_npartitions", "--dask_partition_size")) for a in args
         )
         if not partitioned:
-            args.append(f"--dask_npartitions={max(1, num_units)}")
+            args.append(f"--dask_npartitions={max(1, num_pieces)}")
     return args
+
+
+def _several_workers(options: ConvertOptions) -> bool:
+    """Whether the runner may run several pieces at once: any runner but the DirectRunner with
+    one worker (its default), where pieces would only add the assembly of their parts."""
+    from apache_beam.options.pipeline_options import DirectOptions, PipelineOptions
+
+    if RUNNER_PATHS.get(options.runner, options.runner) not in ("DirectRunner", "direct"):
+        return True
+    workers = PipelineOptions(list(options.pipeline_args)).view_as(DirectOptions)
+    return workers.direct_num_workers != 1  # 0: one per CPU
 
 
 def _check_dask_installed() -> None:
@@ -127,14 +170,14 @@ def _raise_reported_failure(staging_dir: str) -> None:
     ) from None
 
 
-def _make_dofn(converter: EpisodeConverter, staging_dir: str, fingerprint: str):
-    """The Beam DoFn that runs ``convert_unit`` (built lazily: importing this module does not
+def _convert_dofn(converter: EpisodeConverter, staging_dir: str, fingerprint: str):
+    """The Beam DoFn that runs ``convert_piece`` (built lazily: importing this module does not
     import Beam)."""
     import apache_beam as beam
 
-    class ConvertUnit(beam.DoFn):
-        """Unit in -> (split, (shard index, statistics accumulator)) out, after writing the
-        unit's shard."""
+    class ConvertPiece(beam.DoFn):
+        """Piece in -> (its unit's shard name, piece) out, after writing the piece's part (or
+        its unit's shard)."""
 
         def __init__(self):
             self.converter = converter
@@ -144,14 +187,17 @@ def _make_dofn(converter: EpisodeConverter, staging_dir: str, fingerprint: str):
         def setup(self):
             self.converter.setup()
 
-        def process(self, unit):
-            convert_unit(self.converter, unit, self.staging_dir, self.fingerprint)
-            split, acc = unit_statistics(
-                self.staging_dir, unit.shard_name(self.converter.std.name), unit.split
-            )
-            yield split, (unit.out_index, acc)
+        def process(self, piece: WorkPiece):
+            convert_piece(self.converter, piece, self.staging_dir, self.fingerprint)
+            yield piece.unit.shard_name(self.converter.std.name), piece
 
-    return ConvertUnit()
+    return ConvertPiece()
+
+
+def _assemble(item, dataset: str, staging_dir: str, fingerprint: str) -> None:
+    """(shard name, its pieces): assemble the unit's shard from its parts (``convert.pieces``)."""
+    _, pieces = item
+    assemble_unit(dataset, list(pieces), staging_dir, fingerprint)
 
 
 def merge_in_shard_order(indexed: Sequence[tuple[int, stats.StatsAccumulator]]):
@@ -163,6 +209,13 @@ def merge_in_shard_order(indexed: Sequence[tuple[int, stats.StatsAccumulator]]):
     return merged.compact()
 
 
-def _write_split_statistics(item, staging_dir: str) -> None:
-    split, indexed = item
-    save_accumulator(split_stats_path(staging_dir, split), merge_in_shard_order(list(indexed)))
+def write_split_statistics(dataset: str, units: Sequence[WorkUnit], staging_dir: str) -> None:
+    """Each split's statistics: its units' accumulators (saved by the workers) merged in shard
+    order, by the launching process once the pipeline is done, so the bytes do not depend on
+    the runner or on the order it finished units in."""
+    by_split: dict[str, list[tuple[int, stats.StatsAccumulator]]] = {}
+    for unit in units:
+        _, acc = unit_statistics(staging_dir, unit.shard_name(dataset), unit.split)
+        by_split.setdefault(unit.split, []).append((unit.out_index, acc))
+    for split, indexed in by_split.items():
+        save_accumulator(split_stats_path(staging_dir, split), merge_in_shard_order(indexed))

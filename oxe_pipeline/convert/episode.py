@@ -6,6 +6,7 @@ way its source does, so reports and outputs point back to it.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 from oxe_pipeline.convert.options import ConvertOptions
@@ -43,8 +44,11 @@ class EpisodeFiltered(Exception):
 class EpisodeConverter:
     """Raw serialized episode -> standard serialized episode, for one (standardizer, source).
 
-    Holds only plain, picklable configuration; the TFDS feature objects are built in ``setup``
-    on each Beam worker.
+    Picklable: it holds the configuration, the source's parse plan and the standard schema's
+    write plan (``rlds.EpisodeParser`` / ``rlds.EpisodeSerializer``), so a Beam worker reads
+    and writes records without building TFDS features (TFDS is imported there only for a record
+    the direct reader or writer does not take). ``source_features``: the source's FeaturesDict
+    (from ``rlds.open_source``); without it ``setup`` opens the source.
     """
 
     def __init__(
@@ -54,6 +58,7 @@ class EpisodeConverter:
         source_name: str,
         layout: schema.StandardLayout,
         options: ConvertOptions,
+        source_features=None,
     ):
         self.std = std
         self.source_path = source_path
@@ -61,14 +66,21 @@ class EpisodeConverter:
         self.layout = layout
         self.options = options
         self._parser = None
-        self._features = None
+        self._serializer = None
+        if source_features is not None:
+            self._plan(source_features)
+
+    def _plan(self, source_features) -> None:
+        self._parser = rlds.EpisodeParser(source_features, self.source_path)
+        self._serializer = rlds.EpisodeSerializer(
+            schema.standard_features(self.layout),
+            functools.partial(schema.standard_features, self.layout),
+        )
 
     def setup(self) -> None:
-        """Build the source parser and the standard features (once per worker)."""
+        """Plan the source parser and the standard writer, unless done (once per worker)."""
         if self._parser is None:
-            source = rlds.open_source(self.source_path)
-            self._parser = rlds.EpisodeParser(source.features)
-            self._features = schema.standard_features(self.layout)
+            self._plan(rlds.open_source(self.source_path).features)
 
     def convert(self, record: bytes, split: str, index: int) -> tuple[bytes, dict[str, Any]]:
         """One serialized raw episode -> (serialized standard episode, its standardized arrays
@@ -122,7 +134,7 @@ class EpisodeConverter:
             }
         )
         example = {"steps": steps, "episode_metadata": metadata}
-        return rlds.serialize_episode(self._features, example), std
+        return self._serializer.serialize(example), std
 
     def _kept(self, metadata: dict[str, Any], split: str, label: str) -> bool:
         """The value of the standardizer's ``keep_episode_if`` field, found in either episode

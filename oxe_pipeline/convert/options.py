@@ -10,7 +10,7 @@ from typing import Any
 
 from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import SourceError
-from oxe_pipeline.io import rlds
+from oxe_pipeline.io import image_codec, rlds
 from standardizers.spec import Standardizer
 
 
@@ -89,7 +89,8 @@ def run_fingerprint(
     options: ConvertOptions,
 ) -> str:
     """A hash of everything that decides the output bytes: the standardizer's declaration, the
-    layout, the output-affecting options, and the source's metadata and shard sizes."""
+    layout, the output-affecting options, the source's metadata and shard sizes, and the image
+    codec's recipe (a staging folder of another recipe is not resumed into)."""
     source_meta = {}
     for name in ("dataset_info.json", "features.json"):
         source_meta[name] = files.file_sha256(files.join(source.path, name))
@@ -104,6 +105,7 @@ def run_fingerprint(
         "source": source_meta,
         "shards": shards,
         "schema": schema.SCHEMA_VERSION,
+        "codec": image_codec.CODEC_VERSION,  # how re-encoded frames are made (their bytes)
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[
         :16

@@ -5,15 +5,17 @@ episodes of one source shard, which becomes exactly one output shard. Because th
 before anything runs, shard names (``-00003-of-00008``) are known, any runner can execute units
 in any order, a rerun skips units already finished, and the result is the same byte for byte.
 
-    plan_units ──> beam.Create ──> Reshuffle ──> ConvertUnit (parse, standardize, images,
-                                                 serialize, write shard + done marker)
-                                                   └──> GroupByKey(split) ──> merge statistics in shard order
-    finalize: dataset_info.json, features.json, reports, statistics ──> rename into place
+    plan_units ──> plan_pieces ──> beam.Create ──> Reshuffle ──> ConvertPiece (parse,
+        standardize, images, serialize, stream the records into the shard or the piece's part,
+        done marker)   └──> (a unit of several pieces) GroupByKey(shard) ──> assemble the shard
+    statistics of each split merged in shard order; finalize: dataset_info.json, features.json,
+    reports, statistics ──> rename into place
 
 This module holds the orchestration, ``convert``; the steps live beside it: ``options`` (the
 options, output layout and run fingerprint), ``units`` (plan, run one, done markers),
-``episode`` (the per-episode transform a worker applies), ``beam_pipeline`` (the Beam pipeline),
-``progress`` (the progress bar), ``staging`` (lock, staging folder, publish) and ``finalize``.
+``pieces`` (a unit split for several workers, and its shard assembled), ``episode`` (the
+per-episode transform a worker applies), ``beam_pipeline`` (the Beam pipeline), ``progress``
+(the progress bar), ``staging`` (lock, staging folder, publish) and ``finalize``.
 """
 
 from __future__ import annotations
@@ -76,7 +78,9 @@ def convert(
         fingerprint = run_fingerprint(std, source, layout, options)
         staging_dir = where["staging"]
         staging.prepare(staging_dir, fingerprint)
-        converter = EpisodeConverter(std, source.path, source.name, layout, options)
+        converter = EpisodeConverter(
+            std, source.path, source.name, layout, options, source_features=source.features
+        )
         resumed_units = _run_units(converter, units, staging_dir, fingerprint)
         markers = _finished_markers(std.name, units, staging_dir, fingerprint)
         run = FinishedRun(

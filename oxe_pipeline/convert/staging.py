@@ -21,7 +21,8 @@ first.
 
 Working files in the staging folder, removed before it is published: ``plan.json`` (the run
 fingerprint the folder belongs to), ``failure.json`` (what a failed worker reports), and per
-unit ``SHARD.done.json``, ``SHARD.stats.pkl``, ``SHARD.progress`` (see ``convert.units``), plus
+unit ``SHARD.done.json``, ``SHARD.stats.pkl``, ``SHARD.progress`` (see ``convert.units``), the same
+for each part ``SHARD.part-START-STOP`` of a unit run as pieces (see ``convert.pieces``), plus
 ``split-SPLIT.stats.pkl`` (a split's merged statistics).
 """
 
@@ -46,6 +47,7 @@ FAILURE_FILE = "failure.json"
 MARKER_SUFFIX = ".done.json"
 STATS_SUFFIX = ".stats.pkl"
 PROGRESS_SUFFIX = ".progress"
+PART_INFIX = ".part-"  # a piece's part of a shard (convert.pieces): SHARD.part-START-STOP
 
 
 LOCK_STALE_S = 600  # an object-store lock whose heartbeat is older than this is abandoned
@@ -283,12 +285,13 @@ def prepare(staging_dir: str, fingerprint: str) -> None:
 
 
 def remove_working_files(staging_dir: str) -> None:
-    """Remove the markers, progress counters, statistics pickles, plan and cut-off writes from a
-    finished ``staging_dir``, leaving only what is published."""
+    """Remove the markers, progress counters, statistics pickles, plan, cut-off writes and
+    leftover parts from a finished ``staging_dir``, leaving only what is published."""
     for name in files.listdir(staging_dir):
         if (
             name.endswith((MARKER_SUFFIX, PROGRESS_SUFFIX, STATS_SUFFIX))
             or name == PLAN_FILE
             or ".tmp-" in name
+            or PART_INFIX in name
         ):
             files.remove(files.join(staging_dir, name))

@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 import errno
 import pickle
+import time
+from collections.abc import Iterator
 from typing import Any
 
 from oxe_pipeline import stats
@@ -74,7 +76,8 @@ def plan_units(
     return units
 
 
-def _stats_path(staging_dir: str, shard_name: str) -> str:
+def stats_path(staging_dir: str, shard_name: str) -> str:
+    """Where the statistics accumulator of the shard (or part) ``shard_name`` is kept."""
     return files.join(staging_dir, f"{shard_name}{STATS_SUFFIX}")
 
 
@@ -97,10 +100,11 @@ def unit_statistics(
     staging_dir: str, shard_name: str, split: str
 ) -> tuple[str, stats.StatsAccumulator]:
     """(split, statistics accumulator) of a finished unit, read from the staging folder."""
-    return split, load_accumulator(_stats_path(staging_dir, shard_name))
+    return split, load_accumulator(stats_path(staging_dir, shard_name))
 
 
-def _marker_path(staging_dir: str, shard_name: str) -> str:
+def marker_path(staging_dir: str, shard_name: str) -> str:
+    """Where the done marker of the shard (or part) ``shard_name`` is kept."""
     return files.join(staging_dir, f"{shard_name}{MARKER_SUFFIX}")
 
 
@@ -109,30 +113,37 @@ def _progress_path(staging_dir: str, shard_name: str) -> str:
 
 
 def convert_unit(
-    converter: EpisodeConverter, unit: WorkUnit, staging_dir: str, fingerprint: str
+    converter: EpisodeConverter,
+    unit: WorkUnit,
+    staging_dir: str,
+    fingerprint: str,
+    name: str | None = None,
 ) -> dict[str, Any]:
-    """Convert one unit: write its output shard and done marker atomically into ``staging_dir``.
+    """Convert one unit: write its output shard and done marker atomically into ``staging_dir``
+    (``name``: the file to write instead of the unit's shard, for a part of one, see
+    ``convert.pieces``; its marker and statistics are named after it).
 
     Out: the marker dict {shard, split, num_examples, num_bytes, sha256, skipped, ...}. An
     already-finished unit (valid marker of the same run fingerprint) is not redone."""
-    shard_name = unit.shard_name(converter.std.name)
+    shard_name = name or unit.shard_name(converter.std.name)
     done = load_marker(staging_dir, shard_name, fingerprint)
     if done is not None:
         return done
     # progress counters are local files only: on an object store each would be a request per episode
     progress = None if files.is_url(staging_dir) else _progress_path(staging_dir, shard_name)
+    tally = _UnitTally(stats.StatsAccumulator(action_encoding=converter.std.action.encoding))
+    records = _convert_episodes(converter, unit, progress, tally)
     try:
-        tally = _convert_episodes(converter, unit, progress)
+        shard = _write_shard(converter.std.name, unit, staging_dir, shard_name, records, tally)
     except EpisodeError as exc:
         files.write_json_atomically(files.join(staging_dir, FAILURE_FILE), exc.as_record())
         raise
-    shard = _write_shard(converter.std.name, unit, staging_dir, shard_name, tally)
     marker = {
         "fingerprint": fingerprint,
         "shard": shard_name,
         "split": unit.split,
         "out_index": unit.out_index,
-        "num_examples": len(tally.records),
+        "num_examples": tally.examples,
         "num_steps": tally.steps,
         "num_bytes": shard.num_bytes,
         "sha256": shard.sha256,
@@ -142,7 +153,7 @@ def convert_unit(
         "filtered": tally.filtered,
         "warnings": tally.warnings,
     }
-    files.write_json_atomically(_marker_path(staging_dir, shard_name), marker)
+    files.write_json_atomically(marker_path(staging_dir, shard_name), marker)
     if progress is not None:
         files.remove(progress)
     return marker
@@ -150,19 +161,19 @@ def convert_unit(
 
 @dataclasses.dataclass
 class _UnitTally:
-    """What a unit's episodes turned into, before anything is written: the serialized records,
-    their step count and statistics, and the skipped, filtered and warned-about episodes."""
+    """What a unit's episodes turned into (their records go straight into the shard): how many
+    records and steps, their statistics, and the skipped, filtered and warned-about episodes."""
 
     acc: stats.StatsAccumulator
-    records: list[bytes] = dataclasses.field(default_factory=list)
+    examples: int = 0
     steps: int = 0
     skipped: list[dict] = dataclasses.field(default_factory=list)
     filtered: list[str] = dataclasses.field(default_factory=list)
     warnings: list[dict] = dataclasses.field(default_factory=list)
 
-    def add(self, serialized: bytes, std: dict[str, Any], where: dict[str, str]) -> None:
+    def add(self, std: dict[str, Any], where: dict[str, str]) -> None:
         """Count one converted episode (``where``: its dataset, split and episode)."""
-        self.records.append(serialized)
+        self.examples += 1
         self.steps += len(std["action"])
         if len(std["action"]) == 1:
             reason = "single-step episode (kept: no history, no future goal)"
@@ -176,44 +187,73 @@ class _UnitTally:
         )
 
 
-def _convert_episodes(converter: EpisodeConverter, unit: WorkUnit, progress: str) -> _UnitTally:
-    """Convert every episode of ``unit`` in order, counting episodes done in ``progress``.
+PROGRESS_EVERY_S = 0.5  # how often a unit rewrites its progress counter (the bar's refresh rate)
+
+
+def _convert_episodes(
+    converter: EpisodeConverter, unit: WorkUnit, progress: str | None, tally: _UnitTally
+) -> Iterator[bytes]:
+    """The serialized records of ``unit``'s episodes, in order, each counted in ``tally`` as it
+    is made (so a shard is written as its records come, never held whole); episodes done are
+    counted in ``progress`` every PROGRESS_EVERY_S.
 
     A filtered episode is listed; a bad one is listed with ``on_bad_episode="skip"``, else its
-    EpisodeError is raised."""
-    tally = _UnitTally(stats.StatsAccumulator(action_encoding=converter.std.action.encoding))
+    EpisodeError is raised. Any error is raised wrapped in ``_ProducerError``, so the writer
+    tells it from its own."""
     skip = converter.options.on_bad_episode == "skip"
-    for offset, record in enumerate(_records_with_location(converter, unit, skip)):
-        index = unit.split_offset + unit.start + offset
-        try:
-            if isinstance(record, EpisodeError):
-                raise record
-            serialized, std = converter.convert(record, unit.split, index)
-            where = {"dataset": converter.std.name, "split": unit.split, "episode": str(index)}
-            tally.add(serialized, std, where)
-        except EpisodeFiltered as exc:
-            tally.filtered.append(exc.where["episode"])
-            tally.acc.num_filtered += 1
-        except EpisodeError as exc:
-            if not skip:
-                raise
-            tally.skipped.append(exc.as_record())
-            tally.acc.num_skipped += 1
-        if progress is not None:
-            _write_text(progress, str(offset + 1))
-    return tally
+    last = time.monotonic()
+    try:
+        for offset, record in enumerate(_records_with_location(converter, unit, skip)):
+            index = unit.split_offset + unit.start + offset
+            try:
+                if isinstance(record, EpisodeError):
+                    raise record
+                serialized, std = converter.convert(record, unit.split, index)
+                where = {"dataset": converter.std.name, "split": unit.split, "episode": str(index)}
+                tally.add(std, where)
+                yield serialized
+            except EpisodeFiltered as exc:
+                tally.filtered.append(exc.where["episode"])
+                tally.acc.num_filtered += 1
+            except EpisodeError as exc:
+                if not skip:
+                    raise
+                tally.skipped.append(exc.as_record())
+                tally.acc.num_skipped += 1
+            if progress is not None and time.monotonic() - last >= PROGRESS_EVERY_S:
+                _write_text(progress, str(offset + 1))
+                last = time.monotonic()
+    except Exception as exc:
+        raise _ProducerError(exc) from exc
+
+
+class _ProducerError(Exception):
+    """An error raised while making a shard's records (reading, converting), carried through
+    the shard writer so that it is not taken for a failure to write."""
+
+    def __init__(self, exc: Exception):
+        super().__init__(exc)
+        self.exc = exc
 
 
 def _write_shard(
-    dataset: str, unit: WorkUnit, staging_dir: str, shard_name: str, tally: _UnitTally
+    dataset: str,
+    unit: WorkUnit,
+    staging_dir: str,
+    shard_name: str,
+    records: Iterator[bytes],
+    tally: _UnitTally,
 ) -> tfrecord.ShardFile:
-    """Write the unit's shard and statistics into ``staging_dir``; out: the shard's size, hash
-    and record offsets.
+    """Write the unit's shard from ``records`` as they come, then its statistics (from
+    ``tally``, complete once the records are) into ``staging_dir``; out: the shard's size, hash
+    and record offsets. An error making the records is raised as it was raised.
 
     A failed write (a full disk) is reported in the failure file and raised as OutputError."""
     try:
-        shard = rlds.write_shard(files.join(staging_dir, shard_name), tally.records)
-        save_accumulator(_stats_path(staging_dir, shard_name), tally.acc.compact())
+        shard = rlds.write_shard(files.join(staging_dir, shard_name), records)
+        save_accumulator(stats_path(staging_dir, shard_name), tally.acc.compact())
+    except _ProducerError as wrapped:
+        raise wrapped.exc from None
     except (OSError, StorageError) as exc:
         failure = _output_failure(exc, dataset, unit, staging_dir, shard_name)
         _try_write_failure(staging_dir, failure)
@@ -290,7 +330,7 @@ def _try_write_failure(staging_dir: str, failure: dict) -> None:
 def load_marker(staging_dir: str, shard_name: str, fingerprint: str) -> dict | None:
     """The done marker of a unit if it is valid for this run (same fingerprint, shard present
     with the recorded size), else None."""
-    path = _marker_path(staging_dir, shard_name)
+    path = marker_path(staging_dir, shard_name)
     if not files.exists(path):
         return None
     try:
@@ -300,7 +340,7 @@ def load_marker(staging_dir: str, shard_name: str, fingerprint: str) -> dict | N
     shard = files.join(staging_dir, shard_name)
     if marker.get("fingerprint") != fingerprint or not files.exists(shard):
         return None
-    if not files.exists(_stats_path(staging_dir, shard_name)):
+    if not files.exists(stats_path(staging_dir, shard_name)):
         return None
     if files.size(shard) != marker.get("num_bytes"):
         return None

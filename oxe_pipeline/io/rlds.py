@@ -22,7 +22,7 @@ import numpy as np
 
 from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import SourceError
-from oxe_pipeline.io import tfrecord
+from oxe_pipeline.io import example_proto, tfrecord
 
 TFRECORD = "tfrecord"
 
@@ -209,26 +209,60 @@ class EpisodeParser:
 
     ``parse(record) -> {"steps": {path: array[T, ...]}, "episode_metadata": {path: value}}``;
     step arrays always have a leading time axis, images are ``bytes`` in an object array.
-    """
 
-    def __init__(self, features):
-        import tensorflow_datasets as tfds
+    Records are read straight from the wire (``example_proto``) when the features allow it,
+    giving exactly what TFDS's numpy parser gives; features it does not cover (encoded or ragged
+    tensors), and records it does not take, go through TFDS's parser. Picklable: a worker
+    unpickles the plan and needs TFDS only for that fallback (``source_path`` says where to
+    read the features from then)."""
 
+    def __init__(self, features, source_path: str | None = None):
         self._features = features
-        self._parser = features._example_parser_np  # noqa: SLF001 (public np parser has no getter)
-        self._step_feature = features["steps"].feature
-        self._tensor_decoders: dict[str, Any] = {}
-        for path, feat in _flatten_features(self._step_feature).items():
-            if isinstance(feat, tfds.features.Tensor) and feat._encoding.value != "none":  # noqa: SLF001
-                self._tensor_decoders[path] = feat
+        self._source_path = source_path
+        self._plan = example_proto.read_plan(features)
+        self._tfds = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        if self._source_path is not None:  # rebuilt from the source on the worker if needed
+            state["_features"], state["_tfds"] = None, None
+        return state
 
     def parse(self, record: bytes) -> dict[str, dict[str, Any]]:
-        parsed = self._parser.parse_example(record)
+        if self._plan is not None:
+            try:
+                flat = example_proto.read_fields(self._plan, record)
+            except example_proto.ProtoError:
+                pass  # TFDS's parser reads it, or raises its own error
+            else:
+                steps = {k[6:]: v for k, v in flat.items() if k.startswith("steps/")}
+                metadata = {k: v for k, v in flat.items() if not k.startswith("steps/")}
+                return {"steps": steps, "episode_metadata": metadata}
+        return self._parse_tfds(record)
+
+    def _parse_tfds(self, record: bytes) -> dict[str, dict[str, Any]]:
+        parser, decoders = self._tfds_parser()
+        parsed = parser.parse_example(record)
         steps = _flatten(parsed.pop("steps", {}))
-        for path, feat in self._tensor_decoders.items():
+        for path, feat in decoders.items():
             steps[path] = np.stack([feat.decode_example_np(v) for v in steps[path]])
         metadata = _flatten(parsed)
         return {"steps": steps, "episode_metadata": metadata}
+
+    def _tfds_parser(self):
+        if self._tfds is None:
+            import tensorflow_datasets as tfds
+
+            if self._features is None:
+                self._features = open_source(self._source_path).features
+            features = self._features
+            decoders: dict[str, Any] = {}
+            for path, feat in _flatten_features(features["steps"].feature).items():
+                if isinstance(feat, tfds.features.Tensor) and feat._encoding.value != "none":  # noqa: SLF001
+                    decoders[path] = feat
+            # the public numpy parser has no getter
+            self._tfds = (features._example_parser_np, decoders)  # noqa: SLF001
+        return self._tfds
 
 
 def _flatten_features(feature, prefix: str = "") -> dict[str, Any]:
@@ -246,7 +280,8 @@ def _flatten_features(feature, prefix: str = "") -> dict[str, Any]:
 
 
 def serialize_episode(features, example: dict[str, Any]) -> bytes:
-    """A nested episode dict -> tf.train.Example bytes, deterministically.
+    """A nested episode dict -> tf.train.Example bytes, deterministically, through TFDS (the
+    reference ``EpisodeSerializer`` equals byte for byte).
 
     TFDS's ``serialize_example`` leaves the order of the Example's feature map to protobuf,
     which differs between processes; sorting the keys (``deterministic=True``) makes the same
@@ -254,6 +289,33 @@ def serialize_episode(features, example: dict[str, Any]) -> bytes:
     encoded = features.encode_example(example)
     proto = features._example_serializer.get_tf_example(encoded)  # noqa: SLF001 (no public getter)
     return proto.SerializeToString(deterministic=True)
+
+
+class EpisodeSerializer:
+    """``serialize_episode`` for one FeaturesDict, written straight to the wire: the same bytes
+    without TFDS's per-step encoding. Picklable without the features when ``make_features``
+    (a picklable callable) can rebuild them for an example the direct writer does not take."""
+
+    def __init__(self, features, make_features=None):
+        self._features = features
+        self._make_features = make_features
+        self._plan = example_proto.write_plan(features)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        if self._make_features is not None:
+            state["_features"] = None
+        return state
+
+    def serialize(self, example: dict[str, Any]) -> bytes:
+        if self._plan is not None:
+            try:
+                return example_proto.write_fields(self._plan, _flatten(example))
+            except example_proto.ProtoError:
+                pass  # TFDS encodes it (an unencoded image), or says what does not fit
+        if self._features is None:
+            self._features = self._make_features()
+        return serialize_episode(self._features, example)
 
 
 def shard_filename(name: str, split: str, index: int, num_shards: int) -> str:

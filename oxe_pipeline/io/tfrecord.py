@@ -127,18 +127,51 @@ class ShardFile:
 
 
 def write_shard(path: str, records: Iterable[bytes]) -> ShardFile:
-    """Write records to ``path`` all-or-nothing (``files.atomic_output``), hashing and indexing
-    them on the way, so nothing needs reading back (from an object store, say)."""
+    """Write records to ``path`` all-or-nothing (``files.atomic_output``) as they come from the
+    iterable (one at a time in memory), hashing and indexing them on the way, so nothing needs
+    reading back (from an object store, say)."""
     digest = hashlib.sha256()
     offsets: list[tuple[int, int]] = []
     pos = 0
     with files.atomic_output(path) as f:
         for record in records:
-            framed = encode_record(record)
-            f.write(framed)
-            digest.update(framed)
+            length = struct.pack("<Q", len(record))
+            # framed piece by piece: a record is never copied into a framed one
+            for part in (length, struct.pack("<I", masked_crc(length)), record):
+                f.write(part)
+                digest.update(part)
+            footer = struct.pack("<I", masked_crc(record))
+            f.write(footer)
+            digest.update(footer)
             offsets.append((pos + 12, len(record)))
-            pos += len(framed)
+            pos += 16 + len(record)
+    return ShardFile(pos, digest.hexdigest(), offsets)
+
+
+COPY_CHUNK = 1 << 20
+
+
+def concatenate(path: str, parts: Iterable[tuple[str, list]]) -> ShardFile:
+    """Write the TFRecord files ``parts`` ((path, their (data offset, length) records), in
+    order) one after the other to ``path``, all-or-nothing, copied in COPY_CHUNK pieces; out:
+    the whole file's size, sha256 and record offsets (the parts' shifted), as ``write_shard``
+    would give for their records. A part shorter than its records is refused (OSError)."""
+    digest = hashlib.sha256()
+    offsets: list[tuple[int, int]] = []
+    pos = 0
+    with files.atomic_output(path) as out:
+        for part, records in parts:
+            size = sum(16 + int(n) for _, n in records)
+            copied = 0
+            with files.open_read(part) as f:
+                while chunk := f.read(min(COPY_CHUNK, size - copied)):
+                    out.write(chunk)
+                    digest.update(chunk)
+                    copied += len(chunk)
+            if copied != size:
+                raise OSError(f"{part} holds {copied} bytes, not the {size} of its records")
+            offsets.extend((pos + int(o), int(n)) for o, n in records)
+            pos += size
     return ShardFile(pos, digest.hexdigest(), offsets)
 
 
