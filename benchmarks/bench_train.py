@@ -38,7 +38,7 @@ def _inputs(spec, batch, rng):
     return inputs, actions, mask
 
 
-def measure(size: str, batch: int = 8, repeats: int = 3, **overrides) -> dict:
+def measure(size: str, batch: int = 8, repeats: int = 5, **overrides) -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -58,16 +58,17 @@ def measure(size: str, batch: int = 8, repeats: int = 3, **overrides) -> dict:
     jax.block_until_ready(m)
     compile_s = time.perf_counter() - t0
     jax.block_until_ready(learner.forward(params, inputs, noisy, k))
-    t0 = time.perf_counter()
+    steps, forwards = [], []  # medians: this shared VM's step times vary by up to 2x
     for step in range(repeats):
+        t0 = time.perf_counter()
         params, opt, m = learner.train_step(params, opt, step + 1, inputs, actions, mask)
-    jax.block_until_ready(m)
-    train_s = (time.perf_counter() - t0) / repeats
-    t0 = time.perf_counter()
+        jax.block_until_ready(m)
+        steps.append(time.perf_counter() - t0)
     for _ in range(repeats):
-        out = learner.forward(params, inputs, noisy, k)
-    jax.block_until_ready(out)
-    forward_s = (time.perf_counter() - t0) / repeats
+        t0 = time.perf_counter()
+        jax.block_until_ready(learner.forward(params, inputs, noisy, k))
+        forwards.append(time.perf_counter() - t0)
+    train_s, forward_s = float(np.median(steps)), float(np.median(forwards))
     flops = None
     try:
         cost = (

@@ -15,14 +15,16 @@
     action head      diffusion on the readout embedding (``diffusion.py``)
 
 Every token group has its own learned position embedding. Images come in as uint8 (scaled to
-[-1, 1] here, on the accelerator) or as floats already in [-1, 1]. Attention runs through
-``jax.nn.dot_product_attention`` (fused kernels where the backend has them); matmuls run in
+[-1, 1] here, on the accelerator) or as floats already in [-1, 1]. Attention runs per query
+block over only the keys the rules let it see, through ``jax.nn.dot_product_attention`` (fused
+kernels where the backend has them; explicit einsums on CPU); matmuls run in
 bfloat16 with float32 parameters and accumulation on accelerators (``compute_dtype``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import flax.linen as nn
@@ -164,13 +166,46 @@ def scale_image(img: jnp.ndarray) -> jnp.ndarray:
     return x / 127.5 - 1.0 if img.dtype == jnp.uint8 else x
 
 
-def fused_attention(query, key, value, bias=None, mask=None, **kwargs):
-    """Flax's attention function contract on ``jax.nn.dot_product_attention`` (q, k, v
-    [B, T, heads, head_dim]; mask [B, 1, T, S]); attention dropout, when asked for, goes through
-    Flax's own implementation."""
+def attention_chunks(layout: list[tuple[str, int, int, int]]) -> tuple[tuple[int, int, int], ...]:
+    """Query blocks that can skip keys: (query start, query end, key end) per timestep. Task
+    tokens attend to task tokens only and a timestep's tokens to nothing after it, so each block
+    needs only the keys before its end (3/4 of the full matrix at window 2, about half at long
+    windows). Checked against the rules, so a layout change cannot drop a key silently."""
+    chunks, start, end, current = [], 0, 0, None
+    for _, _, t, count in layout:
+        if t != current and end > start:
+            chunks.append((start, end, end))
+            start = end
+        current, end = t, end + count
+    chunks.append((start, end, end))
+    rules = structural_mask(layout)
+    assert all(not rules[a:b, e:].any() for a, b, e in chunks), "attention chunks drop keys"
+    return tuple(chunks)
+
+
+def _attention_core(q, k, v, mask):
+    """Softmax attention q [B, T, h, d], k/v [B, S, h, d], mask [B, 1, T, S] -> [B, T, h, d]:
+    ``jax.nn.dot_product_attention`` (fused kernels on GPU/TPU); on CPU explicit einsums, which
+    XLA's CPU backend runs 1.5x faster than its generic path (benchmarks/bench_train)."""
+    if jax.default_backend() != "cpu":
+        return jax.nn.dot_product_attention(q, k, v, mask=mask)
+    scores = jnp.einsum("bqhd,bkhd->bhqk", q, k) / np.sqrt(q.shape[-1]).astype(q.dtype)
+    scores = jnp.where(mask, scores, jnp.finfo(scores.dtype).min)
+    return jnp.einsum("bhqk,bkhd->bqhd", jax.nn.softmax(scores, axis=-1), v)
+
+
+def blockwise_attention(query, key, value, bias=None, mask=None, chunks=None, **kwargs):
+    """Flax's attention function contract (q, k, v [B, N, heads, head_dim]; mask [B, 1, N, N])
+    computed per query chunk over only the keys it may see (``attention_chunks``); attention
+    dropout, when asked for, goes through Flax's own implementation over the full matrix."""
     if kwargs.get("dropout_rate", 0.0) > 0.0 and not kwargs.get("deterministic", True):
         return nn.dot_product_attention(query, key, value, bias, mask, **kwargs)
-    return jax.nn.dot_product_attention(query, key, value, bias=bias, mask=mask)
+    chunks = chunks or ((0, query.shape[1], key.shape[1]),)
+    outs = [
+        _attention_core(query[:, a:b], key[:, :e], value[:, :e], mask[..., a:b, :e])
+        for a, b, e in chunks
+    ]
+    return outs[0] if len(outs) == 1 else jnp.concatenate(outs, axis=1)
 
 
 class Block(nn.Module):
@@ -182,6 +217,7 @@ class Block(nn.Module):
     mlp_ratio: int
     dropout: float
     dtype: Any = jnp.float32
+    chunks: tuple[tuple[int, int, int], ...] | None = None  # attention_chunks of the layout
 
     @nn.compact
     def __call__(self, x, mask, train: bool):
@@ -191,7 +227,7 @@ class Block(nn.Module):
             dropout_rate=self.dropout,
             deterministic=not train,
             dtype=self.dtype,
-            attention_fn=fused_attention,
+            attention_fn=functools.partial(blockwise_attention, chunks=self.chunks),
         )(y, y, mask=mask)
         x = x + y.astype(jnp.float32)
         y = nn.LayerNorm()(x).astype(self.dtype)
@@ -232,9 +268,18 @@ class Octo(nn.Module):
         self.readout = self.param(
             "readout_tokens", nn.initializers.normal(0.02), (spec.window, 1, d)
         )
+        chunks = attention_chunks(self.layout)  # queries skip the keys the rules hide
         block = nn.remat(Block, static_argnums=(3,)) if cfg.remat else Block
         self.blocks = [
-            block(d, cfg.heads, cfg.mlp_ratio, cfg.dropout, dtype, name=f"transformer_block_{i}")
+            block(
+                d,
+                cfg.heads,
+                cfg.mlp_ratio,
+                cfg.dropout,
+                dtype,
+                chunks,
+                name=f"transformer_block_{i}",
+            )
             for i in range(cfg.layers)
         ]
         self.final_norm = nn.LayerNorm(name="transformer_norm")

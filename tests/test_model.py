@@ -14,7 +14,9 @@ from octo_train.model import (
     TASK,
     ModelSpec,
     Octo,
+    attention_chunks,
     attention_mask,
+    blockwise_attention,
     count_params,
     structural_mask,
     token_layout,
@@ -39,6 +41,26 @@ def test_early_fusion_adds_no_goal_token():
     kinds = {k: sum(c for _, kk, _, c in layout if kk == k) for k in (TASK, OBS, READOUT)}
     assert kinds[OBS] + kinds[READOUT] == 642 and kinds[TASK] == cfg.language_tokens
     assert not any(g.startswith("goal_") for g, *_ in layout)
+
+
+@pytest.mark.parametrize("fusion", ["early", "late"])
+@pytest.mark.parametrize("window", [1, 3])
+def test_blockwise_attention_equals_full_attention(fusion, window):
+    """Each query block sees only the keys before its end, and the result is the full masked
+    attention's (random padding included)."""
+    spec = ModelSpec((("primary", (32, 32)), ("wrist", (16, 16))), window, 4, 7, 8)
+    layout = token_layout(spec, model_config("dummy", goal_fusion=fusion))
+    chunks = attention_chunks(layout)
+    n = sum(c for *_, c in layout)
+    assert chunks[0][0] == 0 and chunks[-1][1:] == (n, n)
+    assert all(a < b <= e for a, b, e in chunks) and len(chunks) == window + 1
+    rng = np.random.default_rng(window)
+    q, k, v = (jnp.asarray(rng.normal(size=(3, n, 2, 8)), jnp.float32) for _ in range(3))
+    mask = attention_mask(structural_mask(layout), jnp.asarray(rng.random((3, n)) > 0.3))
+    full = jax.nn.dot_product_attention(q, k, v, mask=mask)
+    np.testing.assert_allclose(
+        blockwise_attention(q, k, v, mask=mask, chunks=chunks), full, atol=1e-5
+    )
 
 
 def test_attention_mask_obeys_every_rule():
