@@ -8,7 +8,7 @@ import sys
 
 import click
 
-from oxe_pipeline.app import cli_data, cli_mix, cli_train
+from oxe_pipeline.app import cli_data, cli_mix, cli_qa, cli_train
 from oxe_pipeline.core.errors import OxeError
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
@@ -50,6 +50,7 @@ def main() -> None:
 for command in (
     cli_data.convert,
     cli_data.inspect,
+    cli_qa.qa_command,
     cli_data.datasets,
     cli_mix.mix,
     cli_train.train,

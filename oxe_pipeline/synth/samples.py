@@ -204,6 +204,8 @@ def make_raw_episode(
             role = roles.get(path)
             view = {"primary": "top", "wrist": "wrist"}.get(role, "side")
             frames = scene.render(canonical, tuple(s["shape"]), view=view, tint=tint)
+            if canonical.edit_frames is not None:
+                frames = canonical.edit_frames(frames, role)
             if s["dtype"] == "float32":  # a depth map in metres, stored as TFDS does
                 depth = (frames[..., :1].astype(np.float32) / 255.0) * 2.0
                 steps[path] = [_encode_png(d.view(np.uint8)) for d in depth]
@@ -348,6 +350,7 @@ def generate_dataset(
     seed: int = 0,
     version: str | None = None,
     mutate=None,
+    plant=None,
 ) -> str:
     """Write a sample of dataset ``name`` to ``out_dir/NAME/VERSION`` and return that path.
 
@@ -355,7 +358,10 @@ def generate_dataset(
     conventions the raw values follow (default: the registry's, when it has one; None: generic
     values); episodes: split -> count (default: the spec's split names, 4 train / 2 others);
     length: (min, max) steps per episode; mutate: ``f(raw_episode, split, index) -> raw_episode``
-    applied before serialization (tests use it to build bad inputs). Same arguments, same bytes.
+    applied before serialization (tests use it to build bad inputs); plant:
+    ``f(canonical, split, index) -> canonical`` applied to each canonical episode before it is
+    written (planted defects that survive conversion, ``oxe_pipeline.synth.defects``). Same
+    arguments, same bytes.
     """
     if spec is None:
         spec = catalog.feature_spec(name)
@@ -386,6 +392,8 @@ def generate_dataset(
             rng = _seed(name, seed, split, i)
             n = int(rng.integers(length[0], length[1] + 1))
             canonical = scene.make_episode(rng, n)
+            if plant is not None:
+                canonical = plant(canonical, split, i)
             raw = make_raw_episode(name, spec, std, canonical, rng, split=split, index=i)
             if mutate is not None:
                 raw = mutate(raw, split, i)

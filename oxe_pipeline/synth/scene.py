@@ -11,6 +11,7 @@ and a policy can learn it. Everything is in canonical units (metres, radians, gr
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 
@@ -33,7 +34,9 @@ class CanonicalEpisode:
     dims 0-5 for t < T-1; the last row repeats the previous command) with dim 6 the ABSOLUTE
     gripper command (1 open); gripper_state: [T] measured opening (lags the command by a step);
     joints: [T, 7] a smooth joint-space trajectory (for joint-position datasets);
-    blocks: [(name, xy, yaw)], target index, instruction.
+    blocks: [(name, xy, yaw)], target index, instruction; edit_frames: None, or
+    ``f(frames uint8 [T, H, W, C], camera role or None) -> frames`` applied to each camera's
+    rendered frames (planted camera defects, ``oxe_pipeline.synth.defects``).
     """
 
     pose: np.ndarray
@@ -43,6 +46,7 @@ class CanonicalEpisode:
     blocks: list[tuple[str, np.ndarray, float]]
     target: int
     instruction: str
+    edit_frames: Callable[[np.ndarray, str | None], np.ndarray] | None = None
 
     @property
     def length(self) -> int:

@@ -1,0 +1,33 @@
+"""`oxe qa`: the episode-level data-quality report of standardized datasets."""
+
+from __future__ import annotations
+
+import click
+
+from oxe_pipeline.app.cli_options import echo_json
+from oxe_pipeline.stats import qa, qa_report
+
+
+@click.command(name="qa")
+@click.argument("path", type=click.Path())
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False),
+    help="Write the summary here and each dataset's QA files under OUT/NAME/VERSION/ "
+    "(default: beside the data, the summary into PATH).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the run summary as JSON.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+def qa_command(path, out, as_json, no_progress):
+    """Flag episodes of a standardized dataset (or of every dataset in a data dir): idle
+    stretches, duplicates (within and across datasets), outlier actions, a gripper that never
+    changes, blank or frozen camera frames, placeholder instructions, episodes of 1-2 steps.
+
+    Writes oxe_qa.json and oxe_qa.parquet per dataset and qa_summary.txt / qa_summary.png."""
+    summary = qa.run_qa(path, out=out, progress=not no_progress)
+    if as_json:
+        echo_json(summary)
+        return
+    click.echo(qa_report.summary_text(summary, qa.FLAGS), nl=False)
+    click.echo(f"summary: {summary['summary_text']}, {summary['summary_plot']}")
+    click.echo(f"took {summary['seconds']:.1f} s")

@@ -1,0 +1,312 @@
+"""The checks of ``oxe qa``: small pure functions over one episode's arrays (or a dataset's
+actions), each saying what goes in and what comes out. ``oxe_pipeline.stats.qa`` runs them.
+
+The thresholds are module constants, recorded in every ``oxe_qa.json`` under "thresholds"."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from oxe_pipeline.core import schema
+from oxe_pipeline.io import image_codec
+
+# idle: OpenVLA's no-op filter (regenerate_libero_dataset.py, is_noop): a step is a no-op when
+# the norm of its action without the gripper is below 1e-4 and the gripper command equals the
+# previous step's (the first step: the norm alone)
+IDLE_MOTION_NORM = 1e-4
+IDLE_MIN_RUN = 3  # an episode is flagged idle from a run of this many consecutive no-op steps
+SHORT_MAX_STEPS = 2  # episodes of at most this many steps are `short`
+# outlier_action: per normalized action dim, over all steps of the dataset, the bound is
+# [q01 - K * R, q99 + K * R] with R = q99 - q01 (at least OUTLIER_MIN_RANGE). Not Tukey's
+# IQR fences: robot actions are heavy-tailed (on a generated fractal the IQR of dx is 0.003
+# while the ordinary approach moves reach 0.04), so q25/q75 +- 3 IQR would flag most clean
+# episodes; the 1-99 range with K = 1 puts the bound at +-7 sigma for Gaussian actions
+OUTLIER_QUANTILES = (1.0, 99.0)
+OUTLIER_K = 1.0
+OUTLIER_MIN_RANGE = 1e-6
+# frames: checked on a grayscale thumbnail of this (h, w), area-averaged from the decoded frame
+THUMB_SIZE = (32, 32)
+BLANK_STD = 2.0  # a frame whose thumbnail's std (0-255 levels) is below this is blank
+FRAME_STRIDE = 4  # frames decoded for the blank check and the duplicate hash: every 4th + last
+FROZEN_MIN_FRAMES = 3  # a frozen run: this many byte-identical consecutive frames while moving
+# duplicate: actions rounded to this many decimals; sampled frames downscaled to HASH_SIZE
+# (h, w, RGB) and quantized to HASH_LEVELS levels per channel
+ACTION_DECIMALS = 4
+HASH_SIZE = (8, 8)
+HASH_LEVELS = 16
+# placeholder_instruction: an instruction that is, after stripping whitespace, surrounding
+# quotes and trailing dots and lowercasing, one of these
+PLACEHOLDERS = frozenset(
+    {"", "n/a", "na", "none", "null", "nil", "nan", "placeholder", "todo", "tbd", "task", "-"}
+)
+
+
+def thresholds() -> dict[str, Any]:
+    """The thresholds above as a JSON-ready dict (the "thresholds" of ``oxe_qa.json``)."""
+    return {
+        "idle_motion_norm": IDLE_MOTION_NORM,
+        "idle_min_run": IDLE_MIN_RUN,
+        "short_max_steps": SHORT_MAX_STEPS,
+        "outlier_quantiles": list(OUTLIER_QUANTILES),
+        "outlier_k": OUTLIER_K,
+        "outlier_min_range": OUTLIER_MIN_RANGE,
+        "thumb_size": list(THUMB_SIZE),
+        "blank_std": BLANK_STD,
+        "frame_stride": FRAME_STRIDE,
+        "frozen_min_frames": FROZEN_MIN_FRAMES,
+        "action_decimals": ACTION_DECIMALS,
+        "hash_size": list(HASH_SIZE),
+        "hash_levels": HASH_LEVELS,
+        "placeholders": sorted(PLACEHOLDERS),
+    }
+
+
+# ----------------------------------------------------------------------------------- actions
+
+
+def action_dims(encoding: str | None, dim: int) -> tuple[list[int], list[int], bool]:
+    """Which dims of an ``encoding``'s A-D action move the robot and which are grippers.
+
+    In: the action encoding name (``schema.ACTION_ENCODINGS``; None or unknown: eef_delta-like)
+    and A. Out: (motion dims, gripper dims, absolute) where ``absolute`` says the motion dims
+    hold positions (joint encodings), so motion is their change from the previous step. An
+    encoding whose A differs from ``dim`` falls back to: all dims but the last move, the last
+    is the gripper, deltas."""
+    spec = schema.ACTION_ENCODINGS.get(encoding or "eef_delta")
+    if spec is None or spec["dim"] != dim:
+        return list(range(max(dim - 1, 0))), [dim - 1] if dim else [], False
+    mask = spec["normalize_mask"]
+    motion = [d for d in range(dim) if mask[d]]
+    grippers = [d for d in range(dim) if not mask[d]]
+    return motion, grippers, encoding not in (None, "eef_delta")
+
+
+def _matrix(values, dtype=np.float64) -> np.ndarray:
+    """Per-step values as [T, A] (a [T] vector becomes [T, 1]; T may be 0)."""
+    a = np.asarray(values, dtype)
+    if a.ndim == 1:
+        return a[:, None]
+    return a if a.ndim == 2 else a.reshape(a.shape[0], int(np.prod(a.shape[1:])))
+
+
+def idle_mask(
+    action: np.ndarray, motion: Sequence[int], grippers: Sequence[int], absolute: bool = False
+) -> np.ndarray:
+    """OpenVLA's no-op test per step. In: action [T, A] (any real dtype), the motion and gripper
+    dims of ``action_dims``. Out: bool [T], True where the motion part's norm is below
+    IDLE_MOTION_NORM and every gripper dim equals the previous step's (step 0: the norm only).
+    ``absolute``: the motion is the change of the motion dims from the previous step (step 0
+    never idle)."""
+    a = _matrix(action)
+    moving = a[:, list(motion)]
+    if absolute:
+        moving = np.diff(moving, axis=0, prepend=np.full((1, moving.shape[1]), np.inf))
+    with np.errstate(over="ignore", invalid="ignore"):
+        still = np.linalg.norm(moving, axis=1) < IDLE_MOTION_NORM if moving.shape[1] else True
+    still = np.broadcast_to(still, (len(a),)).copy()
+    g = a[:, list(grippers)]
+    same = np.ones(len(a), bool)
+    same[1:] = np.all(g[1:] == g[:-1], axis=1)
+    return still & same
+
+
+def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The runs of True in a bool [T] mask as [start, end) pairs, in order."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    edges = np.flatnonzero(m[1:] != m[:-1])
+    return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def has_idle_run(ranges: Sequence[tuple[int, int]]) -> bool:
+    """Whether any [start, end) run of idle steps is at least IDLE_MIN_RUN long."""
+    return any(e - s >= IDLE_MIN_RUN for s, e in ranges)
+
+
+def is_short(num_steps: int) -> bool:
+    """An episode of at most SHORT_MAX_STEPS (two) steps."""
+    return num_steps <= SHORT_MAX_STEPS
+
+
+def static_gripper(action: np.ndarray, grippers: Sequence[int]) -> bool:
+    """In: action [T, A], the gripper dims. Out: True when no gripper dim ever changes over an
+    episode longer than SHORT_MAX_STEPS (a short episode is flagged `short` instead); False
+    when there is no gripper dim."""
+    a = _matrix(action, None)
+    if not len(grippers) or is_short(len(a)):
+        return False
+    g = a[:, list(grippers)]
+    return bool(np.all(g == g[:1]))
+
+
+def outlier_bounds(actions: np.ndarray, dims: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """The robust range of each action dim over a dataset. In: every step's action [N, A] and
+    the dims to check. Out: (lo, hi), float64 [A] each: [q01 - K*R, q99 + K*R] with
+    R = max(q99 - q01, OUTLIER_MIN_RANGE) on ``dims``, (-inf, inf) elsewhere and when N = 0."""
+    a = _matrix(actions)
+    lo = np.full(a.shape[1], -np.inf)
+    hi = np.full(a.shape[1], np.inf)
+    dims = [d for d in dims if d < a.shape[1]]
+    if len(a) and dims:
+        q_lo, q_hi = np.percentile(a[:, dims], OUTLIER_QUANTILES, axis=0)
+        spread = np.maximum(q_hi - q_lo, OUTLIER_MIN_RANGE)
+        lo[dims] = q_lo - OUTLIER_K * spread
+        hi[dims] = q_hi + OUTLIER_K * spread
+    return lo, hi
+
+
+def outlier_steps(action: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:
+    """In: action [T, A] and the bounds of ``outlier_bounds``. Out: how many steps have a dim
+    outside [lo, hi]."""
+    a = _matrix(action)
+    return int(np.sum(np.any((a < lo) | (a > hi), axis=1)))
+
+
+def action_digest(action: np.ndarray) -> bytes:
+    """In: action [T, A]. Out: a 16-byte digest of the actions rounded to ACTION_DECIMALS
+    (with their shape), equal for episodes whose actions agree to that precision."""
+    a = np.round(np.asarray(action, np.float64), ACTION_DECIMALS) + 0.0  # -0.0 -> 0.0
+    h = hashlib.blake2b(str(a.shape).encode(), digest_size=16)
+    h.update(np.ascontiguousarray(a).tobytes())
+    return h.digest()
+
+
+# -------------------------------------------------------------------------------- language
+
+
+def is_placeholder(text: str | bytes) -> bool:
+    """Whether one instruction (str or UTF-8 bytes) is missing in all but name: empty,
+    whitespace, or one of PLACEHOLDERS ignoring case, surrounding quotes and trailing dots."""
+    s = schema.as_text(text, errors="replace").strip().strip("\"'`").strip().rstrip(".").strip()
+    return s.lower() in PLACEHOLDERS
+
+
+def placeholder_instruction(texts: Sequence[str | bytes]) -> bool:
+    """In: an episode's per-step instructions [T]. Out: True when any step's is a placeholder
+    (an episode with no steps or no instruction at all counts as missing)."""
+    return len(texts) == 0 or any(is_placeholder(t) for t in texts)
+
+
+# ---------------------------------------------------------------------------------- frames
+
+
+def sampled_steps(num_steps: int) -> list[int]:
+    """The steps whose frames are decoded: every FRAME_STRIDE-th from 0, and the last."""
+    if num_steps <= 0:
+        return []
+    return sorted({*range(0, num_steps, FRAME_STRIDE), num_steps - 1})
+
+
+def thumbnail(frame: Any) -> np.ndarray:
+    """An encoded frame (JPEG/PNG bytes) or a decoded uint8 [H, W, 3] -> float32 [h, w]
+    grayscale at THUMB_SIZE (area average). Raises image_codec.ImageDecodeError when it does
+    not decode."""
+    img = image_codec.decode(frame)
+    return image_codec.resize(img, THUMB_SIZE).astype(np.float32).mean(axis=-1)
+
+
+def is_blank(thumb: np.ndarray) -> bool:
+    """A near-constant frame: the std of its thumbnail [h, w] is below BLANK_STD levels."""
+    return float(np.std(np.asarray(thumb, np.float64))) < BLANK_STD
+
+
+def frame_signature(frame: Any) -> bytes:
+    """An encoded frame or a decoded uint8 [H, W, 3] -> bytes of HASH_SIZE x 3 values, the frame
+    downscaled and quantized to HASH_LEVELS levels: equal for the same picture re-encoded."""
+    img = image_codec.resize(image_codec.decode(frame), HASH_SIZE)
+    return (img.astype(np.uint16) * HASH_LEVELS // 256).astype(np.uint8).tobytes()
+
+
+def repeated_frames(frames: Sequence[bytes]) -> np.ndarray:
+    """In: an episode's encoded frames [T]. Out: bool [T], True at t >= 1 where frame t has
+    the same bytes as frame t-1 (the project's codec is deterministic, so the same pixels
+    give the same bytes); no frame is decoded."""
+    out = np.zeros(len(frames), bool)
+    for t in range(1, len(frames)):
+        out[t] = bytes(frames[t]) == bytes(frames[t - 1])
+    return out
+
+
+def frozen_runs(
+    repeated: np.ndarray, idle: np.ndarray, min_frames: int = FROZEN_MIN_FRAMES
+) -> list[tuple[int, int]]:
+    """Runs of frames that stay the same while the robot moves (the primary camera's rule).
+
+    In: ``repeated_frames`` bool [T] and ``idle_mask`` bool [T]. Frame t repeating frame t-1
+    is suspicious only when step t-1 was not idle (an idle robot in a still scene gives the
+    same picture). Out: the frame ranges [start, end) of at least ``min_frames`` frames
+    linked by suspicious repeats that lie inside the episode (a changing frame before and
+    after) or cover all of it. A run touching only the first or the last frame is left out:
+    without sensor noise (a renderer, a simulator) it is what a robot that has not yet entered
+    the camera's view looks like (3% of generated episodes start so); a camera that starts
+    late is missed for it."""
+    rep = np.asarray(repeated, bool)
+    n = len(rep)
+    suspicious = rep.copy()
+    suspicious[1:] &= ~np.asarray(idle, bool)[:-1]
+    suspicious[:1] = False
+    found = [(s - 1, e) for s, e in runs(suspicious) if e - s + 1 >= min_frames]
+    return [(s, e) for s, e in found if (s > 0 and e < n) or (s, e) == (0, n)]
+
+
+def frozen_throughout(repeated: np.ndarray, idle: np.ndarray) -> list[tuple[int, int]]:
+    """The wrist camera's frozen rule. In: ``repeated_frames`` and ``idle_mask``, bool [T].
+    Out: [(0, T)] when all T >= FROZEN_MIN_FRAMES frames are the same and the robot moved at
+    some step, else []. A wrist camera that carries a held object over an unchanging
+    background legitimately repeats its picture for a while (the generated scene's wrist view
+    does so all through the lift), so only a picture stuck for the whole episode counts."""
+    rep, still = np.asarray(repeated, bool), np.asarray(idle, bool)
+    n = len(rep)
+    if n >= FROZEN_MIN_FRAMES and rep[1:].all() and not still[:-1].all():
+        return [(0, n)]
+    return []
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraFindings:
+    """What ``camera_findings`` saw in one camera of one episode: the number of blank frames,
+    of frozen frames (not counting blank ones), the frozen frame ranges [start, end), and the
+    signature of the sampled frames (for the duplicate hash)."""
+
+    blank_frames: int
+    frozen_frames: int
+    frozen_ranges: list[tuple[int, int]]
+    signature: bytes
+
+
+def camera_findings(frames: Sequence[bytes], idle: np.ndarray, wrist: bool) -> CameraFindings:
+    """Blank and frozen frames of one present camera.
+
+    In: the episode's encoded frames [T] and ``idle_mask`` bool [T]; ``wrist`` picks the wrist
+    rule (``frozen_throughout``) over ``frozen_runs``. Decoded: the ``sampled_steps`` frames
+    and the first frame of every run of byte-identical frames no sampled frame covers, so a
+    blank run shorter than FRAME_STRIDE is still seen when its frames are identical. A frame's
+    blankness holds for its whole identical run; frozen runs of blank frames count as blank.
+    Raises image_codec.ImageDecodeError for a frame that does not decode."""
+    n = len(frames)
+    repeated = repeated_frames(frames)
+    group = np.cumsum(~repeated) - 1  # frames of one identical run share a group number
+    sizes = np.bincount(group, minlength=int(group[-1]) + 1 if n else 0)
+    blank_group: dict[int, bool] = {}
+    signature = []
+    for t in sampled_steps(n):
+        img = image_codec.decode(frames[t])
+        blank_group[int(group[t])] = is_blank(thumbnail(img))
+        signature.append(frame_signature(img))
+    for g in np.flatnonzero(sizes >= 2):
+        if int(g) not in blank_group:
+            first = int(np.flatnonzero(group == g)[0])
+            blank_group[int(g)] = is_blank(thumbnail(frames[first]))
+    blank = np.array([blank_group.get(int(g), False) for g in group], bool)
+    ranges = (frozen_throughout if wrist else frozen_runs)(repeated, idle)
+    frozen = [(s, e) for s, e in ranges if not blank[s:e].all()]
+    return CameraFindings(
+        blank_frames=int(blank.sum()),
+        frozen_frames=sum(e - s for s, e in frozen),
+        frozen_ranges=frozen,
+        signature=b"".join(signature),
+    )

@@ -1,0 +1,422 @@
+"""`oxe qa` (oxe_pipeline/stats/qa.py): per-episode data-quality flags of standardized datasets.
+
+Generated datasets with planted defects (oxe_pipeline/synth/defects.py) are converted and
+checked: every flag is found with precision and recall >= 0.9 against the ground truth; clean
+data gets no flags; a dataset copied under another name is all duplicates of the original;
+the JSON / parquet contract, stale documents, the query helpers, the CLI; then the checks
+themselves as properties over dtypes and ranges."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from PIL import Image
+
+from oxe_pipeline import convert
+from oxe_pipeline.app.cli import main
+from oxe_pipeline.core import schema
+from oxe_pipeline.core.errors import EpisodeError, OutputError, OxeError, SpecError
+from oxe_pipeline.io import image_codec, rlds
+from oxe_pipeline.stats import dataset_fingerprint, qa
+from oxe_pipeline.stats import qa_checks as checks
+from oxe_pipeline.synth import defects, samples
+from standardizers import registry
+
+OPTIONS = convert.ConvertOptions(progress=False, image_size=(64, 64), wrist_size=(32, 32))
+EPISODES = {"train": 24, "val": 4}
+PLANTED = {
+    "duplicate": 3,
+    "idle": 3,
+    "blank_frames": 3,
+    "frozen_frames": 2,
+    "placeholder_instruction": 3,
+    "short": 2,
+    "outlier_action": 2,
+    "static_gripper": 2,
+}
+SETTINGS = settings(max_examples=60, deadline=None)
+
+
+def _convert(name: str, src: str, data_dir: str) -> str:
+    return convert.convert(registry.get(name), src, data_dir, OPTIONS).path
+
+
+def _dataset(data_dir: str, name: str) -> str:
+    """DATA_DIR/NAME/VERSION of the one version converted there (lock files are hidden)."""
+    (version,) = [v for v in os.listdir(os.path.join(data_dir, name)) if not v.startswith(".")]
+    return os.path.join(data_dir, name, version)
+
+
+def _flags(doc: dict) -> dict[tuple[str, int], set[str]]:
+    return {(e["split"], e["index"]): set(e["flags"]) for e in doc["episodes"]}
+
+
+@pytest.fixture(scope="module", params=["fractal20220817_data", "taco_play"])
+def planted(request, tmp_path_factory):
+    """A converted dataset with every kind of defect planted (taco_play: camera defects on the
+    primary and the wrist camera in turn), checked once: (path, truth, run summary)."""
+    name = request.param
+    base = tmp_path_factory.mktemp(f"qa_{name}")
+    roles = ("primary", "wrist") if name == "taco_play" else ("primary",)
+    plan = defects.plan_defects(EPISODES, PLANTED, seed=1)
+    src, truth = defects.generate_with_defects(
+        name, str(base / "raw"), plan, roles=roles, episodes=EPISODES, seed=1
+    )
+    assert defects.read_truth(src) == truth
+    path = _convert(name, src, str(base / "std"))
+    return path, truth, qa.run_qa(path, progress=False)
+
+
+@pytest.fixture(scope="module")
+def clean_dir(tmp_path_factory):
+    """A data dir of two clean converted datasets (fractal: no wrist camera, taco: a wrist)."""
+    base = tmp_path_factory.mktemp("qa_clean")
+    for name, n in (("fractal20220817_data", 16), ("taco_play", 8)):
+        src = samples.generate_dataset(name, str(base / "raw"), episodes={"train": n}, seed=2)
+        _convert(name, src, str(base / "std"))
+    return str(base / "std")
+
+
+# --------------------------------------------------------------------------- what it finds
+
+
+def test_planted_defects_are_found_with_precision_and_recall_of_090(planted):
+    path, truth, _ = planted
+    got = _flags(qa.load_qa(path))
+    assert set(got) == {(s, i) for s, n in EPISODES.items() for i in range(n)}
+    for flag in qa.FLAGS:
+        want = {k for k, v in truth.items() if flag in v}
+        have = {k for k, v in got.items() if flag in v}
+        assert want, f"nothing planted for {flag}"
+        hits = len(want & have)
+        precision, recall = hits / max(len(have), 1), hits / len(want)
+        assert precision >= 0.9 and recall >= 0.9, (flag, precision, recall, want ^ have)
+
+
+def test_duplicates_point_at_the_first_clean_copy_and_idle_stretches_are_recorded(planted):
+    path, _, _ = planted
+    name = qa.dataset_name(path)
+    plan = defects.plan_defects(EPISODES, PLANTED, seed=1)
+    doc = qa.load_qa(path)
+    by_slot = {(e["split"], e["index"]): e for e in doc["episodes"]}
+    for slot, defect in plan.items():
+        ep = by_slot[slot]
+        if defect.kind == "duplicate":
+            assert ep["duplicate_of"] == f"{name}/{defect.source[0]}/{defect.source[1]}"
+            assert by_slot[defect.source]["flags"] == []  # the first occurrence is kept
+        if defect.kind == "idle":  # 4-6 held steps: one zero-action run that long
+            assert [e - s for s, e in ep["idle_steps"]] in ([4], [5], [6]), ep
+    ranges = qa.idle_ranges(doc)
+    idle = {(s, i) for s, eps in ranges.items() for i in eps}
+    assert {k for k, d in plan.items() if d.kind == "idle"} <= idle
+    assert doc["summary"]["idle_steps"] == sum(
+        e - s for eps in ranges.values() for r in eps.values() for s, e in r
+    )
+
+
+def test_clean_data_gets_no_flags(clean_dir):
+    summary = qa.run_qa(clean_dir, progress=False)
+    assert [d["dataset"] for d in summary["datasets"]] == ["fractal20220817_data", "taco_play"]
+    assert summary["total"]["num_episodes"] == 24
+    assert sum(summary["total"]["flagged"].values()) == 0, summary["total"]
+    assert summary["total"]["idle_steps"] == 0
+    # the summary goes into the data dir; fractal's padded wrist camera is not blank
+    assert os.path.isfile(os.path.join(clean_dir, "qa_summary.txt"))
+    assert os.path.getsize(os.path.join(clean_dir, "qa_summary.png")) > 1000
+
+
+def test_a_dataset_copied_under_another_name_is_all_duplicates(clean_dir, tmp_path):
+    data_dir = str(tmp_path / "std")
+    shutil.copytree(clean_dir, data_dir)
+    original = os.path.join(data_dir, "fractal20220817_data")
+    shutil.copytree(original, os.path.join(data_dir, "fractal_copy"))
+    summary = qa.run_qa(data_dir, progress=False)
+    assert [d["dataset"] for d in summary["datasets"]] == [
+        "fractal20220817_data",
+        "fractal_copy",
+        "taco_play",
+    ]
+    copy = qa.load_qa(_dataset(data_dir, "fractal_copy"))
+    assert all(e["flags"] == ["duplicate"] for e in copy["episodes"])
+    assert [e["duplicate_of"] for e in copy["episodes"]] == [
+        f"fractal20220817_data/train/{i}" for i in range(16)
+    ]
+    first = qa.load_qa(_dataset(data_dir, "fractal20220817_data"))
+    assert first["summary"]["flagged"]["duplicate"] == 0
+
+
+# -------------------------------------------------------------------------------- contract
+
+
+def test_json_and_parquet_follow_the_contract(planted):
+    import polars as pl
+
+    path, _, summary = planted
+    with open(os.path.join(path, qa.QA_FILE)) as f:
+        doc = json.load(f)
+    assert set(doc) == {"qa_version", "dataset", "fingerprint", "thresholds", "summary", "episodes"}
+    assert doc["qa_version"] == 1 and doc["dataset"] == qa.dataset_name(path)
+    assert doc["fingerprint"] == dataset_fingerprint(path)[0]
+    assert doc["thresholds"]["idle_motion_norm"] == checks.IDLE_MOTION_NORM
+    assert set(doc["summary"]) == {"num_episodes", "num_steps", "flagged", "idle_steps"}
+    assert set(doc["summary"]["flagged"]) == set(qa.FLAGS)
+    keys = {"split", "index", "num_steps", "flags", "idle_steps", "duplicate_of"}
+    assert all(set(e) == keys for e in doc["episodes"])
+    # index is the position in shard order, as rlds.iter_episodes yields the split
+    for split in EPISODES:
+        lengths = [len(ep["steps"]["action"]) for ep in rlds.iter_episodes(path, split)]
+        eps = [e for e in doc["episodes"] if e["split"] == split]
+        assert [e["index"] for e in eps] == list(range(len(lengths)))
+        assert [e["num_steps"] for e in eps] == lengths
+    for flag in qa.FLAGS:
+        assert doc["summary"]["flagged"][flag] == sum(flag in e["flags"] for e in doc["episodes"])
+    table = pl.read_parquet(os.path.join(path, qa.QA_TABLE))
+    assert table.height == len(doc["episodes"])
+    assert table["flags"].to_list() == [e["flags"] for e in doc["episodes"]]
+    assert table["duplicate_of"].to_list() == [e["duplicate_of"] for e in doc["episodes"]]
+    assert table["flag_idle"].to_list() == ["idle" in e["flags"] for e in doc["episodes"]]
+    assert (table["outlier_steps"] > 0).to_list() == table["flag_outlier_action"].to_list()
+    (row,) = summary["datasets"]
+    assert row["qa_json"] == os.path.join(path, qa.QA_FILE)
+    assert {k: row[k] for k in doc["summary"]} == doc["summary"]
+    text = open(summary["summary_text"]).read()
+    assert all(flag in text for flag in qa.FLAGS)
+
+
+def test_load_qa_none_then_stale_after_the_data_changes(clean_dir, copy_of):
+    path = copy_of(_dataset(clean_dir, "taco_play"))
+    if os.path.exists(os.path.join(path, qa.QA_FILE)):  # another test checked clean_dir
+        os.remove(os.path.join(path, qa.QA_FILE))
+    assert qa.load_qa(path) is None
+    qa.run_qa(path, progress=False)
+    assert qa.load_qa(path)["dataset"] == "taco_play"
+    shard = next(f for f in sorted(os.listdir(path)) if ".tfrecord-" in f)
+    with open(os.path.join(path, shard), "ab") as f:
+        f.write(b"\0")
+    with pytest.raises(OxeError, match=r"dataset taco_play: .*oxe_qa.json is stale"):
+        qa.load_qa(path)
+
+
+def test_excluded_episodes_and_idle_ranges(planted):
+    path, truth, _ = planted
+    doc = qa.load_qa(path)
+    excluded = qa.excluded_episodes(doc, ["duplicate", "short"])
+    want: dict[str, set[int]] = {}
+    for (s, i), flags in truth.items():
+        if flags & {"duplicate", "short"}:
+            want.setdefault(s, set()).add(i)
+    assert excluded == {s: sorted(ix) for s, ix in want.items()}
+    assert qa.excluded_episodes(doc, []) == {}
+    with pytest.raises(SpecError, match="unknown QA flag.*idel.*known: idle, duplicate"):
+        qa.excluded_episodes(doc, ["idel"])
+    ranges = qa.idle_ranges(doc)
+    assert all(isinstance(i, int) and r for eps in ranges.values() for i, r in eps.items())
+
+
+def test_out_dir_and_an_unwritable_dataset(clean_dir, tmp_path, monkeypatch):
+    path = _dataset(clean_dir, "taco_play")
+    monkeypatch.setattr(qa, "_writable", lambda p: False)
+    with pytest.raises(OutputError, match="dataset taco_play at .* not writable: give --out"):
+        qa.run_qa(path, progress=False)
+    out = str(tmp_path / "qa")
+    summary = qa.run_qa(path, out=out, progress=False)
+    version = os.path.basename(path)
+    assert summary["datasets"][0]["qa_json"] == os.path.join(out, "taco_play", version, qa.QA_FILE)
+    assert os.path.isfile(os.path.join(out, "qa_summary.png"))
+    doc = qa.load_qa(path, qa_file=summary["datasets"][0]["qa_json"])
+    assert doc["summary"]["num_episodes"] == 8
+
+
+def test_cli_json_and_errors(clean_dir, tmp_path):
+    path = _dataset(clean_dir, "fractal20220817_data")
+    out = str(tmp_path / "cli")
+    r = CliRunner().invoke(main, ["qa", path, "--out", out, "--json"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert summary["datasets"][0]["dataset"] == "fractal20220817_data"
+    assert summary["total"]["num_episodes"] == 16 and "ep/s" in r.stderr  # the progress bar
+    r = CliRunner().invoke(main, ["qa", path, "--out", out, "--no-progress"])
+    assert r.exit_code == 0 and "placeholder_instruction" in r.stdout and "ep/s" not in r.stderr
+    r = CliRunner().invoke(main, ["qa", str(tmp_path / "nothing"), "--no-progress"])
+    assert r.exit_code == 2 and "no standardized dataset" in r.stderr
+
+
+def test_bad_episode_errors_name_dataset_split_episode_and_field():
+    good = image_codec.encode_jpeg(np.full((16, 16, 3), 90, np.uint8))
+    ep = {
+        "steps": {
+            schema.ACTION_KEY: np.zeros((3, 7), np.float32),
+            schema.LANGUAGE_KEY: [b"pick"] * 3,
+            schema.observation_image_key("primary"): [b"not a jpeg", good, good],
+        },
+        "episode_metadata": {schema.image_flag_path("primary"): True},
+    }
+    with pytest.raises(EpisodeError) as err:
+        qa.check_episode(ep, "ds", "train", 4, "eef_delta")
+    msg = str(err.value)
+    assert "'ds'" in msg and "'train'" in msg and "episode 4" in msg and "image_primary" in msg
+    ep["steps"][schema.ACTION_KEY] = np.array([[0.0] * 7, [np.nan] * 7, [0.0] * 7])
+    with pytest.raises(EpisodeError, match="field 'action': non-finite action at step 1"):
+        qa.check_episode(ep, "ds", "train", 4, "eef_delta")
+    # a padded camera (flag False) is not read at all, so it cannot be a defect
+    ep["steps"][schema.ACTION_KEY] = np.zeros((3, 7))
+    ep["episode_metadata"][schema.image_flag_path("primary")] = False
+    record, _ = qa.check_episode(ep, "ds", "train", 4, "eef_delta")
+    assert record.flags == {"idle", "static_gripper"} and record.idle_steps == [(0, 3)]
+
+
+# --------------------------------------------------------------------- checks, as properties
+
+DTYPES = ("float32", "float64", "int8", "int32", "int64", "uint8", "bool")
+
+
+@st.composite
+def _actions(draw, min_t: int = 1):
+    t = draw(st.integers(min_t, 30))
+    dtype = draw(st.sampled_from(DTYPES))
+    if dtype == "bool":
+        return np.array(draw(st.lists(st.booleans(), min_size=7 * t, max_size=7 * t))).reshape(t, 7)
+    if dtype.startswith("float"):
+        values = st.floats(-1e6, 1e6, width=32)
+    else:
+        info = np.iinfo(dtype)
+        values = st.integers(int(info.min), int(info.max))
+    return np.array(draw(st.lists(values, min_size=7 * t, max_size=7 * t)), dtype).reshape(t, 7)
+
+
+@SETTINGS
+@given(_actions())
+def test_idle_mask_and_runs_over_dtypes(action):
+    motion, grippers, absolute = checks.action_dims("eef_delta", 7)
+    assert (motion, grippers, absolute) == ([0, 1, 2, 3, 4, 5], [6], False)
+    idle = checks.idle_mask(action, motion, grippers)
+    assert idle.dtype == bool and idle.shape == (len(action),)
+    a = action.astype(np.float64)
+    for t in np.flatnonzero(idle):
+        assert np.linalg.norm(a[t, :6]) < checks.IDLE_MOTION_NORM
+        assert t == 0 or a[t, 6] == a[t - 1, 6]
+    ranges = checks.runs(idle)
+    covered = np.zeros(len(idle), bool)
+    for s, e in ranges:
+        assert 0 <= s < e <= len(idle) and not covered[s:e].any()
+        covered[s:e] = True
+    assert (covered == idle).all()
+    assert all(e1 < s2 for (_, e1), (s2, _) in zip(ranges, ranges[1:], strict=False))
+    still = np.zeros_like(action)
+    still[:, 6] = action[0, 6]
+    assert checks.idle_mask(still, motion, grippers).all()
+    assert checks.static_gripper(still, grippers) == (len(action) > checks.SHORT_MAX_STEPS)
+
+
+@SETTINGS
+@given(_actions(min_t=2))
+def test_joint_positions_are_idle_when_they_do_not_change(action):
+    motion, grippers, absolute = checks.action_dims("joint_position", 8)
+    assert (motion, grippers, absolute) == (list(range(7)), [7], True)
+    held = np.repeat(np.concatenate([action[:1], action[:1, :1]], axis=1), len(action), 0)
+    idle = checks.idle_mask(held, motion, grippers, absolute)
+    assert not idle[0] and idle[1:].all()
+
+
+@SETTINGS
+@given(_actions(min_t=1), st.floats(1.0, 1e3))
+def test_outlier_bounds_hold_the_bulk_and_catch_a_far_value(action, factor):
+    dims = list(range(6))
+    lo, hi = checks.outlier_bounds(action, dims)
+    assert np.isinf(lo[6]) and np.isinf(hi[6]) and (lo[dims] <= hi[dims]).all()
+    a = action.astype(np.float64)
+    q_lo, q_hi = np.percentile(a[:, dims], checks.OUTLIER_QUANTILES, axis=0)
+    inside = np.all((a[:, dims] >= q_lo) & (a[:, dims] <= q_hi), axis=1)
+    assert checks.outlier_steps(a[inside], lo, hi) == 0
+    far = a[:1].copy()
+    far[0, 0] = hi[0] + factor * (hi[0] - lo[0] + 1.0)
+    assert checks.outlier_steps(far, lo, hi) == 1
+    empty_lo, empty_hi = checks.outlier_bounds(np.zeros((0, 7)), dims)
+    assert np.isinf(empty_lo).all() and np.isinf(empty_hi).all()
+
+
+_PAD = st.sampled_from(["", " ", "  ", "\t", "\n", " \n "])
+
+
+@SETTINGS
+@given(st.sampled_from(sorted(checks.PLACEHOLDERS)), _PAD, _PAD, st.booleans(), st.booleans())
+def test_placeholders_whatever_their_case_and_padding(word, left, right, upper, as_bytes):
+    text = left + (word.upper() if upper else word.title()) + right
+    assert checks.is_placeholder(text.encode() if as_bytes else text)
+    assert checks.placeholder_instruction([b"pick up the red block", text])
+
+
+@SETTINGS
+@given(st.text(alphabet=st.characters(categories=("L",)), min_size=2, max_size=12))
+def test_real_instructions_are_not_placeholders(word):
+    assert not checks.is_placeholder(f"pick up the {word} block")
+    assert checks.placeholder_instruction([]) and not checks.placeholder_instruction(["open it"])
+
+
+@SETTINGS
+@given(
+    st.integers(8, 80),
+    st.integers(8, 80),
+    st.integers(0, 255),
+    st.sampled_from(["png", "jpeg", "array"]),
+)
+def test_constant_frames_are_blank_and_pictures_are_not(h, w, level, encoding):
+    flat = np.full((h, w, 3), level, np.uint8)
+    gy = np.linspace(0, 1, h)[:, None, None]
+    picture = np.clip(60 + 120 * gy + np.zeros((h, w, 3)), 0, 255).astype(np.uint8)
+    picture[h // 4 : h // 2, w // 4 : w // 2] = (220, 40, 40)
+
+    def enc(img):
+        if encoding == "array":
+            return img
+        if encoding == "jpeg":
+            return image_codec.encode_jpeg(img)
+        buf = io.BytesIO()
+        Image.fromarray(img).save(buf, format="PNG")
+        return buf.getvalue()
+
+    assert checks.is_blank(checks.thumbnail(enc(flat)))
+    assert not checks.is_blank(checks.thumbnail(enc(picture)))
+    assert checks.frame_signature(enc(picture)) == checks.frame_signature(enc(picture))
+    assert len(checks.frame_signature(enc(flat))) == checks.HASH_SIZE[0] * checks.HASH_SIZE[1] * 3
+
+
+@SETTINGS
+@given(st.lists(st.booleans(), min_size=1, max_size=40), st.data())
+def test_frozen_runs_need_a_moving_robot(repeated, data):
+    rep = np.array(repeated)
+    rep[0] = False
+    idle = np.array(data.draw(st.lists(st.booleans(), min_size=len(rep), max_size=len(rep))))
+    for s, e in checks.frozen_runs(rep, idle):
+        assert e - s >= checks.FROZEN_MIN_FRAMES
+        assert (0 < s and e < len(rep)) or (s, e) == (0, len(rep))  # inside, or all of it
+        assert rep[s + 1 : e].all() and not idle[s : e - 1].any()
+    assert checks.frozen_runs(rep, np.ones(len(rep), bool)) == []
+    moving = np.zeros(len(rep), bool)
+    all_same = np.ones(len(rep), bool)
+    all_same[0] = False
+    want = [(0, len(rep))] if len(rep) >= checks.FROZEN_MIN_FRAMES else []
+    assert checks.frozen_runs(all_same, moving) == want
+    assert checks.frozen_throughout(all_same, moving) == want
+    assert checks.sampled_steps(len(rep))[-1] == len(rep) - 1
+
+
+def test_camera_findings_blank_and_frozen_runs():
+    rng = np.random.default_rng(0)
+    pics = [image_codec.encode_jpeg(rng.integers(0, 255, (16, 16, 3), np.uint8)) for _ in range(12)]
+    black = image_codec.encode_jpeg(np.zeros((16, 16, 3), np.uint8))
+    frames = pics[:2] + [black] * 2 + pics[4:6] + [pics[6]] * 4 + pics[10:]
+    seen = checks.camera_findings(frames, np.zeros(12, bool), wrist=False)
+    # two black frames between sampled steps 0 and 4, found through their repeat
+    assert seen.blank_frames == 2 and seen.frozen_ranges == [(6, 10)] and seen.frozen_frames == 4
+    assert not checks.camera_findings(frames, np.ones(12, bool), wrist=False).frozen_frames
+    assert checks.camera_findings(frames, np.zeros(12, bool), wrist=True).frozen_frames == 0
+    assert checks.camera_findings([pics[0]] * 5, np.zeros(5, bool), wrist=True).frozen_frames == 5
