@@ -10,6 +10,8 @@ A mixture is a small TOML (or YAML) file::
     action_encoding = "eef_delta"
     has_language = true
     has_wrist = false
+    exclude_qa = ["duplicate", "idle"]   # leave out episodes `oxe qa` flagged (no data rewritten)
+    trim_idle = true               # and drop the idle steps of the episodes kept
 
     [[datasets]]
     name = "bridge_dataset"
@@ -34,6 +36,7 @@ from typing import Any
 
 from oxe_pipeline.core.errors import SpecError
 from oxe_pipeline.core.settings_files import check_keys, load_table
+from oxe_pipeline.stats import qa
 
 NAMED_DIR = os.path.join(os.path.dirname(__file__), "named")
 
@@ -42,7 +45,7 @@ RULES = {
     "require_images": "drop datasets with no image stream",
     "require_eef_delta": "drop datasets whose actions are not end-effector deltas",
 }
-FILTER_KEYS = {"action_encoding", "has_language", "has_wrist"}
+FILTER_KEYS = {"action_encoding", "has_language", "has_wrist", "exclude_qa", "trim_idle"}
 TOP_KEYS = {"name", "description", "source", "balance", "rules", "filters", "datasets", "stream"}
 ENTRY_KEYS = {"name", "multiplier", "diverse"}
 
@@ -125,6 +128,7 @@ def mixture_from_dict(data: Any, origin: str = "mixture") -> Mixture:
             raise SpecError(f"{origin}: unknown rule {rule!r}; known: {', '.join(RULES)}")
     filters = dict(data.get("filters", {}))
     check_keys(filters, FILTER_KEYS, f"{origin} [filters]")
+    _check_qa_filters(filters, origin)
     return Mixture(
         name=str(data.get("name") or os.path.splitext(os.path.basename(origin))[0]),
         datasets=tuple(seen.values()),
@@ -137,6 +141,21 @@ def mixture_from_dict(data: Any, origin: str = "mixture") -> Mixture:
     )
 
 
+def _check_qa_filters(filters: dict[str, Any], origin: str) -> None:
+    """SpecError unless ``exclude_qa`` is a list of known QA flags and ``trim_idle`` a bool."""
+    flags = filters.get("exclude_qa", [])
+    if not isinstance(flags, list) or not all(isinstance(f, str) for f in flags):
+        raise SpecError(f"{origin}: [filters] exclude_qa must be a list of QA flag names")
+    unknown = sorted(set(flags) - set(qa.FLAGS))
+    if unknown:
+        raise SpecError(
+            f"{origin}: [filters] exclude_qa: unknown flag(s) {', '.join(unknown)}; "
+            f"known: {', '.join(qa.FLAGS)}"
+        )
+    if not isinstance(filters.get("trim_idle", False), bool):
+        raise SpecError(f"{origin}: [filters] trim_idle must be true or false")
+
+
 def mixture_to_toml(m: Mixture) -> str:
     """Serialize a mixture in the file format ``load_mixture`` reads."""
     lines = [f"name = {json.dumps(m.name)}"]
@@ -147,9 +166,9 @@ def mixture_to_toml(m: Mixture) -> str:
     lines.append(f"balance = {'true' if m.balance else 'false'}")
     lines.append(f"rules = [{', '.join(json.dumps(r) for r in m.rules)}]")
     if m.filters:
-        lines += ["", "[filters]"] + [f"{k} = {json.dumps(v)}" for k, v in m.filters.items()]
+        lines += ["", "[filters]"] + [f"{k} = {_toml_value(v)}" for k, v in m.filters.items()]
     if m.stream:
-        lines += ["", "[stream]"] + [f"{k} = {json.dumps(v)}" for k, v in m.stream.items()]
+        lines += ["", "[stream]"] + [f"{k} = {_toml_value(v)}" for k, v in m.stream.items()]
     for e in m.datasets:
         lines += [
             "",
@@ -160,6 +179,18 @@ def mixture_to_toml(m: Mixture) -> str:
         if e.diverse:
             lines.append("diverse = true")
     return "\n".join(lines) + "\n"
+
+
+def _toml_value(v: Any) -> str:
+    """A settings value as TOML: tables inline (``{primary = [64, 64]}``), the rest as JSON
+    writes it (TOML's strings, numbers, booleans and arrays read the same)."""
+    if isinstance(v, dict):
+        return (
+            "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(x)}" for k, x in v.items()) + "}"
+        )
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return json.dumps(v)
 
 
 def named_mixture_texts(reference_path: str) -> dict[str, str]:

@@ -138,3 +138,29 @@ def test_data_dir_sizes_win_over_the_catalog(converted_real_bridge):
     res = resolve(load_mixture("bridge"), data_dir)
     d = res.datasets[0]
     assert d.source.startswith("data: ") and d.transitions == 225 and d.share == 1.0
+
+
+def test_a_mixture_file_round_trips_with_tables_filters_and_qa_filters(tmp_path):
+    from mixtures.mixture import mixture_from_dict, mixture_to_toml
+
+    data = {
+        "name": "round trip",
+        "balance": False,
+        "rules": ["require_eef_delta"],
+        "filters": {"has_language": True, "exclude_qa": ["duplicate", "idle"], "trim_idle": True},
+        "stream": {"window": 3, "image_sizes": {"primary": [64, 64], "wrist": "off"}},
+        "datasets": [{"name": "bridge_dataset", "multiplier": 0.25, "diverse": True}],
+    }
+    m = mixture_from_dict(data)
+    path = tmp_path / "m.toml"
+    path.write_text(mixture_to_toml(m))
+    assert load_mixture(str(path)) == m
+
+
+def test_unknown_qa_flags_are_named(tmp_path):
+    from mixtures.mixture import mixture_from_dict
+
+    with pytest.raises(SpecError, match="unknown flag.*dupe.*known: .*duplicate"):
+        mixture_from_dict(
+            {"name": "x", "filters": {"exclude_qa": ["dupe"]}, "datasets": ["bridge_dataset"]}
+        )

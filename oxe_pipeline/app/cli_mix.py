@@ -1,4 +1,5 @@
-"""`oxe mix build` (a mixture -> a training manifest) and `oxe mix sample` (look at its stream)."""
+"""`oxe mix build` (a mixture -> a training manifest), `oxe mix sample` (look at its stream) and
+`oxe mix learn` (Re-Mix's learned weights, app/mix_learn.py)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ from typing import Any
 
 import click
 
+from oxe_pipeline.app import mix_learn
 from oxe_pipeline.app.cli_options import echo_json, parse_overrides
 from oxe_pipeline.stream import manifest as M
 from oxe_pipeline.stream import report as stream_report
@@ -54,6 +56,86 @@ def mix_build(mixture, data_dir, out_path, overrides, as_json):
         )
     for e in m["excluded"]:
         click.secho(f"  excluded {e['name']}: {e['reason']}", fg="yellow")
+    for line in qa_removal_lines(m):
+        click.echo(line)
+
+
+@mix.command("learn")
+@click.argument("mixture")
+@click.option("--data-dir", required=True, help="Where the mixture's standardized datasets are.")
+@click.option(
+    "--out",
+    "out_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="The learned mixture file (LEARNED.toml; .json and .png written beside it).",
+)
+@click.option("--model", default="dummy", show_default=True, help="Size of both policies.")
+@click.option("--reference-steps", type=click.IntRange(min=1), default=200, show_default=True)
+@click.option("--proxy-steps", type=click.IntRange(min=1), default=200, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--step-size", type=float, default=1.0, show_default=True, help="DoReMi's eta.")
+@click.option(
+    "--smoothing", type=float, default=1e-3, show_default=True, help="Toward the initial weights."
+)
+@click.option("--text-encoder", default="use", show_default=True, help="use, t5 or hash.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Stream setting.")
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable summary.")
+def mix_learn_cmd(mixture, data_dir, out_path, overrides, as_json, **options):
+    """Learn MIXTURE's weights (Re-Mix: DoReMi group DRO over its datasets) on DATA_DIR."""
+    from octo_train.remix import RemixConfig  # lazily: octo_train loads JAX
+
+    cfg = RemixConfig(**options)
+    bar = _LearnBar(cfg.reference_steps + cfg.proxy_steps, enabled=not as_json)
+    with bar:
+        s = mix_learn.run_learn(mixture, data_dir, out_path, cfg, parse_overrides(overrides), bar)
+    if as_json:
+        echo_json(s)
+    else:
+        click.echo(mix_learn.format_summary(s))
+
+
+class _LearnBar:
+    """A tqdm bar over both runs' steps, with the current run and loss."""
+
+    def __init__(self, total: int, enabled: bool):
+        self.total, self.enabled, self.bar, self.done = total, enabled, None, 0
+
+    def __enter__(self):
+        if self.enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.total, unit="step", desc="mix learn")
+        return self
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.close()
+
+    def __call__(self, run: str, step: int, total: int, loss: float) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{run} {step}/{total} loss {loss:.3f}")
+            self.bar.update(1)
+
+
+def qa_removal_lines(m: dict[str, Any]) -> list[str]:
+    """What the mixture's QA filters took out of each dataset, one line per dataset and filter."""
+    lines = []
+    for d in m["datasets"]:
+        qa = d.get("qa")
+        if not qa:
+            continue
+        r = qa["removed"]
+        lines.append(
+            f"  QA filters on {d['name']}: {r['episodes']} episodes ({r['frames']} frames) left out, "
+            f"{r['trimmed_frames']} idle frames trimmed; {qa['kept_fraction']:.1%} of frames kept"
+        )
+        lines += [
+            f"    {flag:24} {c['episodes']:>6} episodes {c['frames']:>8} frames"
+            for flag, c in r["by_filter"].items()
+        ]
+    return lines
 
 
 @mix.command("sample")
@@ -93,7 +175,15 @@ def manifest_summary(m: dict[str, Any], path: str) -> dict[str, Any]:
     return {
         "manifest": path,
         "mixture": m["mixture"],
-        "datasets": [{k: d[k] for k in keep} for d in m["datasets"]],
+        "datasets": [
+            {k: d[k] for k in keep}
+            | (
+                {"qa_removed": d["qa"]["removed"], "qa_kept_fraction": d["qa"]["kept_fraction"]}
+                if d.get("qa")
+                else {}
+            )
+            for d in m["datasets"]
+        ],
         "excluded": m["excluded"],
         "action_dim": m["action_dim"],
         "proprio_dim": m["proprio_dim"],

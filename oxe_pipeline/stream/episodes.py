@@ -20,7 +20,7 @@ import numpy as np
 from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import OxeError
 from oxe_pipeline.io import rlds, tfrecord
-from oxe_pipeline.stream import trajectory
+from oxe_pipeline.stream import qa_masks, trajectory
 from oxe_pipeline.stream.manifest import StreamSettings
 
 OPEN_FILES = 32  # shard files a stream keeps open at most (all its datasets together)
@@ -64,12 +64,18 @@ class EpisodeIndex:
 
     role "train" / "val": the dataset's val split when it has one; otherwise a fixed
     ``holdout_fraction`` of its train episodes (chosen by a hash of the episode index) is the
-    validation part and is left out of training. Record offsets come from the dataset's record
+    validation part and is left out of training. qa: the manifest entry's QA masks (episodes
+    left out of training, idle steps trimmed; ``qa_masks``). Record offsets come from the dataset's record
     index when it has one (no shard is opened at start-up). open_files: the LRU of open shards
     to read through (a stream shares one across its datasets); without it, one of its own."""
 
     def __init__(
-        self, path: str, role: str, settings: StreamSettings, open_files: OpenFiles | None = None
+        self,
+        path: str,
+        role: str,
+        settings: StreamSettings,
+        open_files: OpenFiles | None = None,
+        qa: dict[str, Any] | None = None,
     ):
         source = rlds.open_source(path)
         self.path = path
@@ -88,9 +94,14 @@ class EpisodeIndex:
             if not held and len(entries) >= 2:
                 held = [len(entries) - 1]
             keep = set(held) if role == "val" else set(range(len(entries))) - set(held)
-            entries = [e for i, e in enumerate(entries) if i in keep]
-        self.split = split
-        self.entries = entries
+        else:
+            keep = set(range(len(entries)))
+        if role == "train":  # QA masks leave the held-out part whole
+            keep -= qa_masks.excluded_indices({"qa": qa}, split)
+        self.role, self.split = role, split
+        self.trim = qa_masks.trim_ranges({"qa": qa}, split) if role == "train" else {}
+        self.positions = [i for i in range(len(entries)) if i in keep]  # index in the split
+        self.entries = [entries[i] for i in self.positions]
         self._own_files = open_files is None
         self.files = OpenFiles(16) if open_files is None else open_files
         if not entries:
@@ -207,7 +218,7 @@ class DatasetFrames:
     def rebuild(self, episode: int, refs) -> list[dict[str, Any]]:
         """The frames of ``episode`` with references ``refs`` [(t, goal index, task)], exactly
         as they were made, from one read of the episode (no generator is touched)."""
-        prep = self._prepare(self.index.read(episode))
+        prep = self._prepare(self.index.read(episode), episode)
         return [
             self._frame(prep, episode, t, g, bool(k & GOAL), bool(k & LANG)) for t, g, k in refs
         ]
@@ -218,7 +229,7 @@ class DatasetFrames:
         """One standardized episode (number ``index`` of its EpisodeIndex) -> its frames, with
         the random goal, task and step choices drawn from this dataset's generator."""
         s, rng = self.s, self.rng
-        prep = self._prepare(episode)
+        prep = self._prepare(episode, index)
         length = prep["length"]
         goals = (
             trajectory.uniform_goal_indices(length, rng)
@@ -233,10 +244,14 @@ class DatasetFrames:
             for t in trajectory.subsample_steps(length, s.max_frames_per_episode, rng)
         ]
 
-    def _prepare(self, episode: dict[str, dict[str, Any]]) -> dict[str, Any]:
-        """What every frame of an episode is cut from (deterministic, no generator)."""
+    def _prepare(self, episode: dict[str, dict[str, Any]], index: int = -1) -> dict[str, Any]:
+        """What every frame of episode ``index`` is cut from (deterministic, no generator); its
+        idle steps are dropped first when the QA masks say so."""
         s = self.s
         steps, meta = episode["steps"], episode["episode_metadata"]
+        ranges = self.index.trim.get(self.index.positions[index]) if index >= 0 else None
+        if ranges:
+            steps = qa_masks.trim_steps(steps, ranges)
         length = len(steps["action"])
         action = trajectory.normalize(
             steps["action"], self.action_stats, s.normalization, self.action_stats.get("mask")

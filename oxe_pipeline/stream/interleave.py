@@ -77,7 +77,9 @@ class SampleSource:
         weights = np.array([d["weight"] for d in self.datasets], np.float64)
         self.weights = weights / weights.sum()
         self.files = OpenFiles(open_files)
-        self.indexes = [EpisodeIndex(d["path"], role, settings, self.files) for d in self.datasets]
+        self.indexes = [
+            EpisodeIndex(d["path"], role, settings, self.files, d.get("qa")) for d in self.datasets
+        ]
         self.sources = [
             DatasetFrames(ix, d, i, settings, manifest["action_dim"], manifest["proprio_dim"], seed)
             for i, (ix, d) in enumerate(zip(self.indexes, self.datasets, strict=True))

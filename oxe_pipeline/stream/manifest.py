@@ -19,6 +19,7 @@ from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import OxeError
 from oxe_pipeline.core.settings_files import check_keys
 from oxe_pipeline.io import rlds
+from oxe_pipeline.stream import qa_masks
 
 MANIFEST_VERSION = 1
 
@@ -121,7 +122,7 @@ def build_manifest(
         if not_streamed:
             excluded.append({"name": d.name, "reason": not_streamed})
         else:
-            datasets.append(_manifest_entry(d))
+            datasets.append(_with_qa_masks(_manifest_entry(d), mixture))
     if not datasets:
         reasons = "; ".join(f"{e['name']}: {e['reason']}" for e in excluded)
         raise OxeError(f"mixture {mixture.name}: no dataset left to train on ({reasons})")
@@ -194,6 +195,17 @@ def _manifest_entry(d) -> dict[str, Any]:
             "num_trajectories": st["num_trajectories"],
         },
     }
+
+
+def _with_qa_masks(entry: dict[str, Any], mixture) -> dict[str, Any]:
+    """The entry with the episode masks the mixture's QA filters ask for (qa_masks); a
+    size-balanced weight shrinks with the frames they take out."""
+    if not qa_masks.wants_qa(mixture.filters):
+        return entry
+    entry["qa"] = qa_masks.qa_entry(entry["name"], entry["path"], mixture.filters)
+    if mixture.balance:
+        entry["weight"] *= entry["qa"]["kept_fraction"]
+    return entry
 
 
 def write_manifest(manifest: dict[str, Any], path: str) -> None:
