@@ -1,0 +1,123 @@
+"""`oxe mix learn`: Re-Mix's learned weights for a user's mixture, written as a mixture file.
+
+The mixture is resolved against the data dir into a manifest (its size-balanced weights are the
+initial ones), ``octo_train.remix`` learns the weights, and three files are written:
+
+    LEARNED.toml        the mixture with the learned sampling shares as its multipliers
+                        (balance off, so the shares are exactly the learned weights), its
+                        rules, filters (QA masks included) and stream settings kept
+    LEARNED.json        where they came from: the algorithm, steps, seeds, model, the initial
+                        manifest's datasets and fingerprints, the weights after every step
+    LEARNED.png         the weights over the proxy run, each dataset against its initial share
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Any
+
+import numpy as np
+
+from mixtures import Mixture, MixtureEntry, load_mixture
+from mixtures.mixture import mixture_to_toml
+from oxe_pipeline.core import figures, files
+from oxe_pipeline.stream import manifest as M
+
+
+def learned_mixture(base: Mixture, names: list[str], weights: np.ndarray, note: str) -> Mixture:
+    """``base`` with its datasets replaced by ``names`` at the learned ``weights`` [D] (balance
+    off: the multipliers are the sampling shares), described by ``note``."""
+    entries = tuple(
+        MixtureEntry(n, round(float(w), 6)) for n, w in zip(names, weights, strict=True)
+    )
+    return dataclasses.replace(
+        base,
+        name=f"{base.name}_learned",
+        datasets=entries,
+        balance=False,
+        description=note,
+        source=f"oxe mix learn from {base.name}",
+    )
+
+
+def run_learn(
+    mixture: str,
+    data_dir: str,
+    out_path: str,
+    cfg,
+    stream: dict[str, Any] | None = None,
+    progress=None,
+) -> dict[str, Any]:
+    """Learn the weights of ``mixture`` on ``data_dir`` with ``cfg`` (an octo_train.remix
+    RemixConfig) and write LEARNED.toml/.json/.png next to ``out_path`` -> the summary."""
+    from octo_train import remix  # lazily: it loads JAX and Flax
+
+    base = load_mixture(mixture)
+    man = M.build_manifest(mixture, data_dir, stream)
+    stem = os.path.splitext(out_path)[0]
+    manifest_path = f"{stem}.manifest.json"
+    M.write_manifest(man, manifest_path)
+    result = remix.learn_weights(man, cfg, progress)
+    note = (
+        f"Re-Mix (DoReMi group DRO) weights learned by oxe mix learn: {cfg.model}, "
+        f"reference {cfg.reference_steps} + proxy {cfg.proxy_steps} steps, batch "
+        f"{cfg.batch_size}, seed {cfg.seed}; details in {os.path.basename(stem)}.json"
+    )
+    learned = learned_mixture(base, result.names, result.learned, note)
+    files.write_bytes_atomically(out_path, mixture_to_toml(learned).encode())
+    sidecar = {
+        **result.as_json(),
+        "mixture": base.name,
+        "data_dir": data_dir,
+        "manifest": manifest_path,
+        "fingerprints": {d["name"]: d["fingerprint"] for d in man["datasets"]},
+    }
+    files.write_json_atomically(f"{stem}.json", sidecar)
+    plot_weights(result.names, result.initial, result.history, f"{stem}.png")
+    return summary(result, out_path, stem)
+
+
+def summary(result, out_path: str, stem: str) -> dict[str, Any]:
+    """The run's summary: per dataset its initial and learned share and their ratio."""
+    return {
+        "mixture_file": out_path,
+        "details": f"{stem}.json",
+        "plot": f"{stem}.png",
+        "datasets": [
+            {"name": n, "initial": float(i), "learned": float(w), "ratio": float(w / i)}
+            for n, i, w in zip(result.names, result.initial, result.learned, strict=True)
+        ],
+        "seconds": result.seconds,
+    }
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """The summary as the table `oxe mix learn` prints."""
+    lines = [f"  {'dataset':40} {'initial':>8} {'learned':>8} {'ratio':>6}"]
+    for d in s["datasets"]:
+        lines.append(
+            f"  {d['name'][:40]:40} {d['initial']:8.1%} {d['learned']:8.1%} {d['ratio']:6.2f}"
+        )
+    sec = s["seconds"]
+    lines.append(
+        f"wrote {s['mixture_file']} ({s['details']}, {s['plot']}); reference "
+        f"{sec['reference']:.0f} s, proxy {sec['proxy']:.0f} s"
+    )
+    return "\n".join(lines)
+
+
+def plot_weights(names: list[str], initial, history, path: str) -> str:
+    """The weights over the proxy run (history [steps, D]), initial shares dashed -> PNG path."""
+    plt = figures.pyplot()
+    history = np.asarray(history)
+    fig, ax = plt.subplots(figsize=(7.5, 4))
+    steps = np.arange(1, len(history) + 1)
+    for d, name in enumerate(names):
+        (line,) = ax.plot(steps, history[:, d], label=name)
+        ax.axhline(initial[d], color=line.get_color(), ls="--", lw=0.8)
+    ax.set_xlabel("proxy step")
+    ax.set_ylabel("sampling weight")
+    ax.set_title("learned mixture weights (dashed: initial, size-balanced)")
+    ax.legend(fontsize=7)
+    return figures.save_figure(fig, path)
