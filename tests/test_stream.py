@@ -355,7 +355,7 @@ def test_state_of_a_restored_stream_restores_again(m):
             next(s)
         state = s.state()
     with Stream(m, resume=state) as r:  # most of its buffer is still unread references
-        assert r.source.episodes_rebuilt <= len(m["datasets"])
+        assert r.source.rebuilt_at_restore <= len(m["datasets"])  # (the producer reads on)
         for _ in range(5):
             next(r)
         again = r.state()

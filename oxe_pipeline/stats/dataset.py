@@ -166,6 +166,19 @@ def write_table(path: str, doc: dict[str, Any]) -> None:
     files.write_bytes_atomically(path, buf.getvalue())
 
 
+def current_fingerprint(path: str) -> str:
+    """``dataset_fingerprint(path)[0]``, reusing the shard hashes of a cached
+    dataset_statistics.json when there is one (unchanged shards are then not re-hashed)."""
+    known = None
+    cached = files.join(path, STATS_FILE)
+    if files.exists(cached):
+        try:
+            known = files.read_json(cached).get("shard_table")
+        except (ValueError, OSError, StorageError):
+            known = None
+    return dataset_fingerprint(path, known)[0]
+
+
 def compute_statistics(path: str) -> dict[str, Any]:
     """Statistics of a standardized dataset from its data (no cache)."""
     source = rlds.open_source(path)

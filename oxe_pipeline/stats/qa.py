@@ -29,11 +29,11 @@ from typing import Any
 import numpy as np
 
 from oxe_pipeline.core import files, schema
-from oxe_pipeline.core.errors import EpisodeError, OutputError, OxeError, SpecError, StorageError
+from oxe_pipeline.core.errors import EpisodeError, OutputError, OxeError, SpecError
 from oxe_pipeline.io import image_codec, rlds
 from oxe_pipeline.stats import qa_checks as checks
 from oxe_pipeline.stats import qa_report
-from oxe_pipeline.stats.dataset import STATS_FILE, dataset_fingerprint, find_datasets
+from oxe_pipeline.stats.dataset import current_fingerprint, find_datasets
 
 QA_VERSION = 1
 QA_FILE = "oxe_qa.json"
@@ -96,16 +96,8 @@ def dataset_name(path: str) -> str:
 
 
 def qa_fingerprint(path: str) -> str:
-    """``dataset_fingerprint(path)[0]``, reusing the shard hashes of a cached
-    dataset_statistics.json when there is one (unchanged shards are then not re-hashed)."""
-    known = None
-    cached = files.join(path, STATS_FILE)
-    if files.exists(cached):
-        try:
-            known = files.read_json(cached).get("shard_table")
-        except (ValueError, OSError, StorageError):
-            known = None
-    return dataset_fingerprint(path, known)[0]
+    """The dataset's content fingerprint a QA document is keyed by (``current_fingerprint``)."""
+    return current_fingerprint(path)
 
 
 # ------------------------------------------------------------------------------ one episode

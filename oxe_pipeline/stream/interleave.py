@@ -93,6 +93,7 @@ class SampleSource:
         self._unresolved: dict[tuple[int, int], list[int]] = {}  # restored refs: episode -> slots
         self.emitted = 0
         self.episodes_rebuilt = 0  # episodes read to rebuild restored frames
+        self.rebuilt_at_restore = 0  # of those, read by restore() itself
 
     def _pick(self) -> int:
         if self._block is None or self._block_used == len(self._block):
@@ -188,6 +189,7 @@ class SampleSource:
             src.restore(**ds)
             if ds["episode"] is not None and ds["pending"]:
                 self._rebuild_pending(src, ds["episode"], ds["pending"])
+        self.rebuilt_at_restore = self.episodes_rebuilt  # before any batch is drawn
 
     def _rebuild_pending(self, src: DatasetFrames, episode: int, pending: list) -> None:
         """The pending frames of a dataset's current episode, with the buffer's frames of the

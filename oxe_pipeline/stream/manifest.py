@@ -230,23 +230,13 @@ def load_manifest(path: str, *, verify: bool = True) -> dict[str, Any]:
         for d in manifest["datasets"]:
             if not rlds.is_published(d["path"]):
                 raise OxeError(f"manifest {path}: dataset {d['name']} is gone from {d['path']}")
-            fp, _ = stats.dataset_fingerprint(d["path"], _shard_hint(d["path"]))
+            fp = stats.current_fingerprint(d["path"])
             if fp != d["fingerprint"]:
                 raise OxeError(
                     f"manifest {path}: dataset {d['name']} at {d['path']} changed since the manifest was built "
                     f"(fingerprint {fp} != {d['fingerprint']}); rebuild it with `oxe mix build`"
                 )
     return manifest
-
-
-def _shard_hint(path: str):
-    cached = files.join(path, stats.STATS_FILE)
-    if files.exists(cached):
-        try:
-            return files.read_json(cached).get("shard_table")
-        except ValueError:
-            return None
-    return None
 
 
 def settings_of(manifest: dict[str, Any], **overrides) -> StreamSettings:
