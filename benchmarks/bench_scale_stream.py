@@ -1,10 +1,14 @@
 """The stream at scale: Octo's 25-dataset mixture (generated small, thousands of shards):
-resuming deep into a run from the saved stream state against a fresh start and the old replay,
-start-up and samples/s against a 1-dataset mixture, RSS and open files over a long run.
+resuming deep into a run (40k, 320k samples) from the saved stream state against a fresh start
+and the old replay, start-up and samples/s against a 1-dataset mixture, RSS and open files over
+a long run.
 
 Every figure comes with a baseline measured in the same run; each configuration runs in its own
 process (``python -m benchmarks.bench_scale_stream worker ...``), so its memory and files are
-its own. Generated data is cached in bench_out/scale_stream/.
+its own. Generated data is cached in bench_out/scale_stream/, and so is the state at 320k
+samples with the 3 batches an uninterrupted stream gives after it (``_deep_state``: streaming
+there takes minutes), kept while the manifest without its date and paths, the depth and every
+project source file that run loaded are the same (else it is made again).
 """
 
 from __future__ import annotations
@@ -26,7 +30,9 @@ EPISODES = 80  # per dataset, one episode per shard: 25 x 80 = 2000 shards
 LENGTH = (8, 14)
 BUFFER = 10_000
 BATCH = 8
-DEPTH_BATCHES = 5_000  # the resume depth: 40k samples
+DEPTH_BATCHES = 5_000  # the shallow resume depth: 40k samples, from the long run
+DEEP_BATCHES = 40_000  # the issue's resume depth: 320k samples, from a cached uninterrupted run
+REPLAY_ONCE_S = 180.0  # a replay to the deep depth slower than this is measured once, not a round
 LONG_BATCHES = 8_000  # the 25-dataset long run (RSS, open files, samples/s)
 ONE_BATCHES = LONG_BATCHES  # the 1-dataset run
 ROUNDS = 3  # start-up runs, alternating 25 and 1 datasets, resumed and fresh
@@ -111,13 +117,32 @@ def _fds(under: str) -> tuple[int, int]:
     return total, shard
 
 
+def _sources() -> list[str]:
+    """The project's source files this process has loaded (what its batches depend on)."""
+    from oxe_pipeline.core import paths
+
+    files = {getattr(mod, "__file__", None) or "" for mod in list(sys.modules.values())}
+    rel = (os.path.relpath(f, paths.REPO_ROOT) for f in files if f.endswith(".py"))
+    return sorted(r for r in rel if not r.startswith(("..", "benchmarks")))
+
+
+def _code(sources: list[str]) -> str:
+    from oxe_pipeline.core import paths
+
+    h = hashlib.sha256()
+    for rel in sources:
+        with open(os.path.join(paths.REPO_ROOT, rel), "rb") as f:
+            h.update(rel.encode() + b"\0" + f.read())
+    return h.hexdigest()
+
+
 def _work_long(m: dict, args) -> dict:
     """Stream ``args.batches`` batches: RSS and open files every 100; at ``args.state_at``
     consumed batches, the stream's state (written to ``args.out``) and the next batches' digests."""
     from oxe_pipeline.core import resources
     from oxe_pipeline.stream import Stream
 
-    data_dir = os.path.dirname(os.path.dirname(m["datasets"][0]["path"]))
+    data_dir = os.path.realpath(os.path.dirname(os.path.dirname(m["datasets"][0]["path"])))
     t0 = time.perf_counter()
     series, after, t_state, images = [], [], 0.0, 0
     masks = [f"{part}/pad_mask_dict/image_{r}" for part in ("observation", "task") for r in ROLES]
@@ -149,6 +174,7 @@ def _work_long(m: dict, args) -> dict:
         "state_s": t_state,
         "shards_opened": opened,
         "peak_rss_mb": resources.peak_rss_mb(),
+        "sources": _sources(),
     }
 
 
@@ -216,6 +242,53 @@ if __name__ == "__main__" and sys.argv[1:2] == ["worker"]:
 # ------------------------------------------------------------------------------ the bench
 
 
+def _deep_key(m25: str) -> str:
+    """What the deep state and its batches depend on, but for the code (``_code``): the manifest
+    without its date and paths, the depth, the libraries' versions, how a batch is digested."""
+    import inspect
+
+    import cv2
+    import numpy as np
+
+    with open(m25) as f:
+        m = json.load(f)
+    m.pop("created", None)
+    for d in m["datasets"]:  # where the data lies is not what it is (its fingerprint)
+        d.pop("path", None)
+    text = json.dumps([m, DEEP_BATCHES, BATCH, np.__version__, cv2.__version__], sort_keys=True)
+    return hashlib.sha256((text + inspect.getsource(_digest)).encode()).hexdigest()
+
+
+def _deep_state(m25: str) -> tuple[str, dict]:
+    """(the state file after ``DEEP_BATCHES`` batches of an uninterrupted stream, its meta: the
+    next 3 batches' digests, the time the state took, whether made in this run), cached while
+    the key and the code the run loaded are the same."""
+    key = _deep_key(m25)
+    prefix = os.path.join(SCALE_DIR, f"state_{DEEP_BATCHES * BATCH}_")
+    state_file, meta_file = f"{prefix}{key[:12]}.json", f"{prefix}{key[:12]}.meta.json"
+    try:
+        with open(meta_file) as f:
+            meta = json.load(f)
+        with open(state_file) as f:
+            ok = json.load(f)["samples"] == DEEP_BATCHES * BATCH and meta["key"] == key
+        if ok and _code(meta["sources"]) == meta["code"]:
+            return state_file, {**meta, "made_now": False}
+    except (OSError, ValueError, KeyError):
+        pass
+    for stale in (p for p in os.listdir(SCALE_DIR) if p.startswith(os.path.basename(prefix))):
+        os.remove(os.path.join(SCALE_DIR, stale))
+    t0 = time.perf_counter()
+    deep = _run_worker(
+        "long", m25, "--batches", str(DEEP_BATCHES + 3), "--state-at", str(DEEP_BATCHES),
+        "--out", state_file,
+    )  # fmt: skip
+    meta = {k: deep[k] for k in ("sources", "after_state", "state_s", "samples_per_s")}
+    meta.update(key=key, code=_code(deep["sources"]), run_s=time.perf_counter() - t0)
+    with open(meta_file, "w") as f:
+        json.dump(meta, f)
+    return state_file, {**meta, "made_now": True}
+
+
 def _slope(series: list, since: int) -> float:
     """Least-squares slope of RSS in MB per 1000 batches over the points from batch ``since``."""
     pts = [(i, rss) for i, rss, *_ in series if i >= since]
@@ -246,55 +319,79 @@ def run():
         f"{time.perf_counter() - t0:.0f} s); shuffle buffer {BUFFER}, batch {BATCH}"
     )
     state_file = os.path.join(SCALE_DIR, "state.json")
-    depth = DEPTH_BATCHES * BATCH
     long = _run_worker(
         "long", m25, "--batches", str(LONG_BATCHES), "--state-at", str(DEPTH_BATCHES),
         "--out", state_file,
     )  # fmt: skip
     one = _run_worker("long", m1, "--batches", str(ONE_BATCHES))
-    fresh25, fresh1, restored, replayed = [], [], [], []
+    deep_file, deep = _deep_state(m25)
+    states = {DEPTH_BATCHES: (state_file, long), DEEP_BATCHES: (deep_file, deep)}
+    runs = {k: [] for k in ("fresh25", "fresh1")}
+    runs.update({(k, n): [] for k in ("restored", "replayed") for n in states})
     for _ in range(ROUNDS):  # alternating, so a slow spell of the shared machine hits all
-        fresh25.append(_run_worker("first", m25))
-        fresh1.append(_run_worker("first", m1))
-        restored.append(_run_worker("first", m25, "--state", state_file))
-        replayed.append(_run_worker("first", m25, "--state", state_file, "--replay"))
-    exact = all(r["digests"] == long["after_state"] for r in restored + replayed)
-    assert exact, "a resumed stream gave other batches than the uninterrupted one"
-    assert all(r["replayed"] == 0 for r in restored) and all(
-        r["replayed"] == depth for r in replayed
-    )
-    yield from _resume_lines(depth, state_file, long, fresh25, restored, replayed)
-    yield from _scale_lines(shards, long, one, fresh25, fresh1)
+        runs["fresh25"].append(_run_worker("first", m25))
+        runs["fresh1"].append(_run_worker("first", m1))
+        for n, (path, _) in states.items():
+            runs["restored", n].append(_run_worker("first", m25, "--state", path))
+            done = runs["replayed", n]
+            if not done or n != DEEP_BATCHES or done[0]["first_batch_s"] < REPLAY_ONCE_S:
+                done.append(_run_worker("first", m25, "--state", path, "--replay"))
+    for n, (path, made) in states.items():
+        restored, replayed = runs["restored", n], runs["replayed", n]
+        exact = all(r["digests"] == made["after_state"] for r in restored + replayed)
+        assert exact, (
+            f"a stream resumed after {n} batches ({path}) gave other batches than the "
+            "uninterrupted one"
+        )
+        assert all(r["replayed"] == 0 for r in restored)
+        assert all(r["replayed"] == n * BATCH for r in replayed)
+    yield from _resume_lines(states, runs)
+    yield from _scale_lines(shards, long, one, runs["fresh25"], runs["fresh1"])
     yield from _memory_lines(shards, long, one)
 
 
-def _resume_lines(depth, state_file, long, fresh, restored, replayed):
-    with open(state_file) as f:
-        state = json.load(f)
-    held = len(state["source"]["buffer"]["t"])
-    f0, r0, p0 = (_median(x, "first_batch_s") for x in (fresh, restored, replayed))
-    o0, q0 = _median(fresh, "open_s"), _median(restored, "open_s")
-    per_sample = max(p0 - f0, 0.0) / depth  # what the replay adds per sample of depth
+def _state_size(path: str) -> tuple[float, int]:
+    """(MB of JSON, buffered frame references) of a state file."""
+    with open(path) as f:
+        held = len(json.load(f)["source"]["buffer"]["t"])
+    return os.path.getsize(path) / 1e6, held
+
+
+def _resume_lines(states, runs):
+    fresh = runs["fresh25"]
+    f0, o0 = _median(fresh, "first_batch_s"), _median(fresh, "open_s")
     yield (
-        f"(a) resuming after {depth} samples ({DEPTH_BATCHES} batches; medians of {ROUNDS} "
-        "runs, each its own process, from before the stream is built to the first batch)"
+        "(a) resuming from the saved stream state, against a fresh start and the old replay "
+        f"(medians of {ROUNDS} runs, each its own process, from before the stream is built to "
+        "its first 3 batches)"
     )
+    r, p = {}, {}
+    for n, (path, made) in states.items():
+        restored, replayed = runs["restored", n], runs["replayed", n]
+        r[n], p[n] = _median(restored, "first_batch_s"), _median(replayed, "first_batch_s")
+        q0 = _median(restored, "open_s")
+        mb, held = _state_size(path)
+        how = "this run's long run" if n == DEPTH_BATCHES else "an uninterrupted run, "
+        if n != DEPTH_BATCHES:
+            how += "made this run" if made["made_now"] else f"cached in {os.path.basename(path)}"
+        yield (
+            f"  at {n * BATCH} samples ({n} batches): restored {r[n]:.2f} s, a fresh start "
+            f"{f0:.2f} s -> {r[n] / f0:.2f}x a fresh start; the old replay {p[n]:.2f} s "
+            f"(median of {len(replayed)}) -> {p[n] / f0:.1f}x a fresh start, restoring is "
+            f"{p[n] / r[n]:.1f}x faster; of the restore, building the stream (opening the "
+            f"datasets, reading the state file, restoring) {q0:.2f} s, {o0:.2f} s fresh"
+        )
+        yield (
+            f"    the state: {mb:.2f} MB of JSON for {held} buffered frame references, taken "
+            f"in {made['state_s'] * 1000:.0f} ms by {how}; the next 3 batches equal the "
+            "uninterrupted stream's (restored and replayed)"
+        )
+    a, b = DEPTH_BATCHES, DEEP_BATCHES
     yield (
-        f"  restored from the saved state: first batch after {r0:.2f} s, a fresh start "
-        f"{f0:.2f} s -> {r0 / f0:.2f}x a fresh start; the old replay to the same depth "
-        f"{p0:.2f} s -> restoring is {p0 / r0:.1f}x faster; of it, building the stream "
-        f"(opening the datasets, reading the state file, restoring): {q0:.2f} s, {o0:.2f} s fresh"
-    )
-    yield (
-        f"  the replay grows with depth (+{per_sample * 1e6:.0f} us a sample: about "
-        f"{f0 + per_sample * 320_000:.0f} s at 320k samples, "
-        f"{(f0 + per_sample * 320_000) / r0:.0f}x the restore); the restore does not (it reads "
-        "the state and a few episodes; the buffer's frames are rebuilt as they leave it)"
-    )
-    yield (
-        f"  the state: {os.path.getsize(state_file) / 1e6:.2f} MB of JSON for {held} buffered "
-        f"frame references, taken in {long['state_s'] * 1000:.0f} ms; the next 3 batches equal "
-        "the uninterrupted stream's (restored and replayed)"
+        f"  from {a * BATCH} to {b * BATCH} samples the restore takes {r[b] / r[a]:.2f}x as "
+        f"long (it reads the state and a few episodes; the buffer's frames are rebuilt as they "
+        f"leave it), the replay {p[b] / p[a]:.1f}x (+{(p[b] - p[a]) / ((b - a) * BATCH) * 1e6:.0f}"
+        " us a sample of depth)"
     )
 
 
