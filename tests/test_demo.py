@@ -36,6 +36,8 @@ def test_short_demo_end_to_end(tmp_path):
         "samples.png",
         "loss_curves.png",
         "evaluation.png",
+        "qa_summary.png",
+        "learned_weights.png",
     ):
         assert (out / "plots" / plot).read_bytes()[:4] == b"\x89PNG", plot
         assert f"plots/{plot}" in report
@@ -45,7 +47,7 @@ def test_short_demo_end_to_end(tmp_path):
         "wrist_size": [16, 16],
         "batch_size": 4,
         "steps": 3,
-        "runs": 4,
+        "runs": 6,
     }
     s = results["summary"]
     # the numbers in the report are the run's own
@@ -56,4 +58,12 @@ def test_short_demo_end_to_end(tmp_path):
     )
     for name in ("bridge_dataset", "fractal20220817_data", "taco_play"):
         assert os.path.exists(out / "std" / name) and os.path.exists(out / "std_unaligned" / name)
-        assert name in s["curated"]["datasets"]
+        assert name in s["curated"]["datasets"] and name in s["learned"]["datasets"]
+    # the bad dataset: in the mixture, checked by oxe qa, weighted by oxe mix learn, not evaluated
+    assert "jaco_play" not in s["curated"]["datasets"]
+    assert results["qa"]["bad_dataset"] == "jaco_play"
+    assert {d["name"] for d in results["learned"]["datasets"]} >= {"jaco_play", "taco_play"}
+    assert len(s["learned"]["action_mse"]["values"]) == 2
+    v = s["learned_verdict"]
+    assert "## Curation that learns" in report and f"{v['mean_error']['gap']:+.3f}" in report
+    assert (out / "learned_mixture.toml").exists() and (out / "learned_mixture.json").exists()

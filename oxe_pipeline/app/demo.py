@@ -3,14 +3,18 @@
 1. generate raw samples in the real schemas of three OXE datasets whose conventions differ
    (bridge_dataset: continuous gripper, actions relabelled from state; fractal20220817_data:
    relative +-1 gripper commands, actions in a dict; taco_play: -1/+1 gripper with +1 open,
-   wrist camera), plus held-out episodes for evaluation;
+   wrist camera), plus held-out episodes for evaluation, and a bad dataset (jaco_play: random
+   actions, planted duplicates and idle stretches; app/demo_curation.py);
 2. convert them (Beam) with gripper alignment, and once more without it (the debugging
    option), and the real Bridge sample when ../shared has it;
 3. inspect: statistics, the mixture's shares;
-4. build a weighted mixture and its manifest; picture some samples;
-5. train an Octo policy on the CPU (octo-tiny when its steps fit the budget, else octo-mini) on
-   the curated and the unaligned mixtures, two seeds each;
-6. evaluate on held-out episodes against a mean-action baseline; write DIR/report.md.
+4. `oxe qa`: episode-level quality flags, checked against what was planted;
+5. build the weighted mixture's manifests; picture some samples; learn the QA-filtered
+   mixture's weights (`oxe mix learn`, the smallest model);
+6. train an Octo policy on the CPU (octo-tiny when its steps fit the budget, else octo-mini) on
+   the curated (size-balanced), unaligned and learned mixtures, two seeds each;
+7. evaluate on held-out episodes of the good datasets against a mean-action baseline; write
+   DIR/report.md.
 
 Each step is one function taking the run's state (app/demo_state.py); training and evaluation
 live in app/demo_train.py, which loads JAX, so importing this module stays light.
@@ -28,7 +32,8 @@ import click
 from mixtures import load_mixture
 from mixtures.resolve import resolve
 from oxe_pipeline import convert, stats
-from oxe_pipeline.app import demo_report, inspection, plots
+from oxe_pipeline.app import demo_curation, demo_report, inspection, plots
+from oxe_pipeline.app.demo_curation import BAD_DATASET
 from oxe_pipeline.app.demo_state import DEMO_DATASETS, DIRS, DemoRun, say
 from oxe_pipeline.core import paths
 from oxe_pipeline.stream import manifest
@@ -39,7 +44,7 @@ from standardizers import registry
 __all__ = ["DEMO_DATASETS", "MIXTURE", "run_demo"]
 
 MIXTURE = """name = "demo"
-description = "Three OXE datasets with different conventions, size-balanced (Octo's recipe)."
+description = "Three OXE datasets with different conventions and a bad one (jaco_play: random actions, duplicates, idle stretches), size-balanced (Octo's recipe)."
 balance = true
 rules = ["require_images", "require_eef_delta"]
 
@@ -52,6 +57,9 @@ name = "fractal20220817_data"
 [[datasets]]
 name = "taco_play"
 diverse = true
+
+[[datasets]]
+name = "jaco_play"
 """
 
 
@@ -76,6 +84,7 @@ def run_demo(
     generate(run)
     convert_datasets(run)
     inspect(run)
+    demo_curation.quality(run)
     mix(run)
     _octo().train_policies(run)
     _octo().evaluate(run)
@@ -90,8 +99,10 @@ def _octo() -> ModuleType:
 
 
 def generate(run: DemoRun) -> None:
-    """1/6: raw training and held-out episodes in each dataset's own schema."""
-    say(f"1/6 generate raw samples in the real schemas of {', '.join(DEMO_DATASETS)}")
+    """1/7: raw training and held-out episodes in each dataset's own schema."""
+    say(
+        f"1/7 generate raw samples in the real schemas of {', '.join(DEMO_DATASETS)} and a bad {BAD_DATASET}"
+    )
     for name in DEMO_DATASETS:
         run.raw[name] = samples.generate_dataset(
             name, run.dir("raw"), episodes={"train": run.episodes}, seed=0, length=(18, 26)
@@ -104,12 +115,13 @@ def generate(run: DemoRun) -> None:
             length=(18, 26),
         )
         click.echo(f"  {run.raw[name]}")
+    demo_curation.generate_bad(run)
     run.lap("generate")
 
 
 def convert_datasets(run: DemoRun) -> None:
-    """2/6: the standard schema, aligned and unaligned, the held-out episodes, the real sample."""
-    say("2/6 convert to the standard schema (Beam), aligned and (for comparison) unaligned")
+    """2/7: the standard schema, aligned and unaligned, the held-out episodes, the real sample."""
+    say("2/7 convert to the standard schema (Beam), aligned and (for comparison) unaligned")
     size, wrist = run.size, run.wrist
     opts = convert.ConvertOptions(image_size=size, wrist_size=wrist, overwrite=True)
     unaligned = convert.ConvertOptions(
@@ -118,11 +130,12 @@ def convert_datasets(run: DemoRun) -> None:
     quiet = convert.ConvertOptions(
         image_size=size, wrist_size=wrist, overwrite=True, progress=False
     )
-    for name in DEMO_DATASETS:
+    for name in (*DEMO_DATASETS, BAD_DATASET):
         std = registry.get(name)
         convert.convert(std, run.raw[name], run.dir("std"), opts)
         convert.convert(std, run.raw[name], run.dir("std_unaligned"), unaligned)
-        convert.convert(std, run.dataset("raw_eval", name), run.dir("std_eval"), quiet)
+        if name != BAD_DATASET:  # evaluation is on the good datasets
+            convert.convert(std, run.dataset("raw_eval", name), run.dir("std_eval"), quiet)
     run.real = paths.real_bridge_sample()
     if run.real:
         r = convert.convert(
@@ -134,12 +147,12 @@ def convert_datasets(run: DemoRun) -> None:
 
 
 def inspect(run: DemoRun) -> None:
-    """3/6: statistics of each dataset, the mixture's shares, actions before and after."""
-    say("3/6 inspect: statistics and the mixture's sampling shares")
+    """3/7: statistics of each dataset, the mixture's shares, actions before and after."""
+    say("3/7 inspect: statistics and the mixture's sampling shares")
     run.mix_file = os.path.join(run.out_dir, "demo_mixture.toml")
     with open(run.mix_file, "w") as f:
         f.write(MIXTURE)
-    for name in DEMO_DATASETS:
+    for name in (*DEMO_DATASETS, BAD_DATASET):
         path = run.dataset("std", name)
         st, _ = stats.load_statistics(path)
         run.dataset_stats[name] = st
@@ -171,8 +184,9 @@ def inspect(run: DemoRun) -> None:
 
 
 def mix(run: DemoRun) -> None:
-    """4/6: the curated and unaligned manifests, and a sample of the curated stream."""
-    say("4/6 build the weighted mixture's manifest (curated, and unaligned for comparison)")
+    """5/7: the curated and unaligned manifests, a sample of the curated stream, and the
+    QA-filtered mixture's learned weights (`oxe mix learn`) with their manifest."""
+    say("5/7 build the weighted mixture's manifests (curated, unaligned) and learn its weights")
     stream = {
         "image_sizes": {"primary": list(run.size), "wrist": list(run.wrist)},
         "shuffle_buffer": 2000,
@@ -193,6 +207,8 @@ def mix(run: DemoRun) -> None:
         "shares": sampled["shares"],
     }
     run.lap("inspect_mix")
+    demo_curation.learn(run, stream)
+    run.lap("learn")
 
 
 def report(run: DemoRun) -> dict[str, Any]:
@@ -224,8 +240,11 @@ def _print_summary(s: dict) -> None:
     for label, key in (
         ("curated (aligned gripper)", "curated"),
         ("unaligned gripper", "unaligned"),
+        ("learned + QA-filtered", "learned"),
         ("mean action", "mean_action"),
     ):
+        if key not in s:
+            continue
         m, a = s[key]["action_mse"], s[key]["gripper_accuracy"]
         click.echo(
             f"  {label:28} {m['mean']:>18.3f} +- {m['spread'] / 2:.3f} {a['mean']:>12.1%} +- {a['spread'] / 2:.1%}"

@@ -96,8 +96,14 @@ def plot_eval(s: dict, path: str) -> None:
     """Bars of action error and gripper accuracy per policy, +- half the seeds' spread."""
     plt = figures.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    labels = ["curated", "unaligned", "mean_action"]
-    names = ["curated", "unaligned\ngripper", "mean\naction"]
+    labels = [k for k in ("curated", "unaligned", "learned", "mean_action") if k in s]
+    names = {
+        "curated": "curated\n(balanced)",
+        "unaligned": "unaligned\ngripper",
+        "learned": "learned\n+ QA",
+        "mean_action": "mean\naction",
+    }
+    colors = {"curated": "tab:green", "unaligned": "tab:orange", "learned": "tab:blue"}
     for ax, metric, title in zip(
         axes,
         ("action_mse", "gripper_accuracy"),
@@ -106,7 +112,13 @@ def plot_eval(s: dict, path: str) -> None:
     ):
         means = [s[k][metric]["mean"] for k in labels]
         errs = [s[k][metric]["spread"] / 2 for k in labels]
-        ax.bar(names, means, yerr=errs, capsize=6, color=["tab:green", "tab:orange", "tab:gray"])
+        ax.bar(
+            [names[k] for k in labels],
+            means,
+            yerr=errs,
+            capsize=6,
+            color=[colors.get(k, "tab:gray") for k in labels],
+        )
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
     figures.save_figure(fig, path)
@@ -121,6 +133,8 @@ def write_report(out_dir: str, r: dict[str, Any]) -> str:
         *_training_section(),
         *_evaluation_section(r["summary"]),
     ]
+    if "learned_verdict" in r["summary"]:
+        lines += _curation_section(r)
     if "real bridge_dataset" in r["statistics"]:
         lines += _real_bridge_section()
     path = os.path.join(out_dir, "report.md")
@@ -147,7 +161,7 @@ def _what_ran(r: dict[str, Any]) -> list[str]:
             else "- The real Bridge sample was not found (../shared absent), so it was skipped."
         ),
         f"- Model: **{c['model']}**, primary camera {c['image_size'][0]}x{c['image_size'][1]}, wrist {c['wrist_size'][0]}x{c['wrist_size'][1]}, "
-        f"batch {c['batch_size']}, **{c['steps']} steps per run**, {c['runs']} runs (curated and unaligned, two seeds each). "
+        f"batch {c['batch_size']}, **{c['steps']} steps per run**, {c['runs']} runs (curated, unaligned and learned mixtures, two seeds each). "
         f"The demo chose these to fit its time budget on this CPU ({c['why']}).",
         "",
     ]
@@ -214,10 +228,13 @@ def _evaluation_section(s: dict[str, Any]) -> list[str]:
         "|---|---|---|",
     ]
     for label, key in (
-        ("trained, curated (aligned gripper)", "curated"),
+        ("trained, curated (aligned gripper, size-balanced)", "curated"),
         ("trained, gripper alignment off", "unaligned"),
+        ("trained, learned weights + QA filters", "learned"),
         ("mean-action baseline", "mean_action"),
     ):
+        if key not in s:
+            continue
         m, a = s[key]["action_mse"], s[key]["gripper_accuracy"]
         lines.append(
             f"| {label} | {m['mean']:.3f} +- {m['spread'] / 2:.3f} | {a['mean']:.1%} +- {a['spread'] / 2:.1%} |"
@@ -262,6 +279,73 @@ def _verdict_lines(v: dict[str, Any]) -> list[str]:
             if v["motion_error_within_spread"]
             else "more than the seeds' spread (more training steps would settle it)."
         ),
+        "",
+    ]
+
+
+def _curation_section(r: dict[str, Any]) -> list[str]:
+    """The bad dataset: what `oxe qa` found of what was planted, the learned weights, and the
+    learned (QA-filtered) mixture against the size-balanced one on the good datasets."""
+    q, learned, v = r["qa"], r["learned"], r["summary"]["learned_verdict"]
+    bad = q["bad_dataset"]
+    lines = [
+        "## Curation that learns: a bad dataset in the mixture",
+        "",
+        f"`{bad}` was generated in its real schema with most episodes' actions replaced by noise "
+        "nothing in the images explains, some episodes exact copies of others and some holding still "
+        "for a stretch. It is the largest dataset, so size balancing gives it the largest share.",
+        "",
+        "`oxe qa` on the converted data (flagged episodes per dataset):",
+        "",
+        "| dataset | episodes | flagged (by check) |",
+        "|---|---|---|",
+    ]
+    for name, d in q["datasets"].items():
+        flagged = ", ".join(f"{k} {n}" for k, n in d["flagged"].items() if n) or "none"
+        lines.append(f"| {name} | {d['episodes']} | {flagged} |")
+    lines += ["", f"Against what was planted in `{bad}`:", ""]
+    for flag, s in q["planted"].items():
+        lines.append(
+            f"- {flag}: {s['planted']} planted, {s['flagged']} flagged: precision {s['precision']:.2f}, recall {s['recall']:.2f}"
+        )
+    rem = learned["qa_removed"]
+    lines += [
+        "",
+        "![qa](plots/qa_summary.png)",
+        "",
+        f"`oxe mix learn` (Re-Mix, {learned['config']['model']} model, {learned['config']['reference_steps']} reference + "
+        f'{learned["config"]["proxy_steps"]} proxy steps) on the mixture with `exclude_qa = ["duplicate", "idle"]` '
+        f"(which left {rem['episodes']} episodes, {rem['frames']} frames, of `{bad}` out):",
+        "",
+        "| dataset | balanced share | learned share | ratio |",
+        "|---|---|---|---|",
+    ]
+    for d in learned["datasets"]:
+        lines.append(
+            f"| {d['name']} | {d['initial']:.1%} | {d['learned']:.1%} | {d['ratio']:.2f} |"
+        )
+    lines += ["", "![weights](plots/learned_weights.png)", "", *_learned_vs_balanced(v)]
+    return lines
+
+
+def _learned_vs_balanced(v: dict[str, Any]) -> list[str]:
+    lines = [
+        "Held-out action error on the good datasets, trained on the learned (QA-filtered) mixture "
+        "against the size-balanced one (same model, steps and seeds; mean over seeds, spread in brackets):",
+        "",
+        "| | learned + QA | balanced | gap |",
+        "|---|---|---|---|",
+    ]
+    for key, label in (("mean_error", "mean error"), ("worst_dataset_error", "worst dataset")):
+        x = v[key]
+        lines.append(
+            f"| {label} | {x['learned']['mean']:.3f} ({x['learned']['spread']:.3f}) | "
+            f"{x['balanced']['mean']:.3f} ({x['balanced']['spread']:.3f}) | {x['gap']:+.3f} |"
+        )
+    verdict = "yes" if v["better"] else "no"
+    return lines + [
+        "",
+        f"Verdict: the learned mixture is better in the mean and for the worst dataset, by more than the spread across seeds: **{verdict}**.",
         "",
     ]
 

@@ -42,6 +42,7 @@ class DemoRun:
     manifests: dict[str, str] = dataclasses.field(default_factory=dict)  # mix: kind -> path
     runs: list[tuple[str, int]] = dataclasses.field(default_factory=list)  # train: (kind, seed)
     run_dirs: dict[tuple[str, int], str] = dataclasses.field(default_factory=dict)
+    bad_truth: dict = dataclasses.field(default_factory=dict)  # generate: planted defects
 
     @property
     def deadline(self) -> float:
@@ -76,5 +77,5 @@ class DemoRun:
 
 
 def say(step: str) -> None:
-    """Print a stage's heading (``== i/6 ...``)."""
+    """Print a stage's heading (``== i/7 ...``)."""
     click.secho(f"\n== {step}", bold=True)

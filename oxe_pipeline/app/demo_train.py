@@ -28,13 +28,16 @@ from oxe_pipeline.stream.manifest import load_manifest
 STEPS_NEEDED = {"octo-tiny": 1200, "octo-mini": 1000, "dummy": 1000}
 DIFFUSION_SAMPLES = 16
 METRICS = ("action_mse", "gripper_accuracy")
+KINDS = ("curated", "unaligned", "learned")  # size-balanced; gripper alignment off; Re-Mix + QA
 
 
 def train_policies(run: DemoRun) -> None:
-    """5/6: choose the model and steps, then train each (mixture, seed) run; plot the losses."""
+    """6/7: choose the model and steps, then train each (mixture, seed) run; plot the losses."""
     seeds = run.seeds
-    say(f"5/6 train on the CPU: curated and unaligned mixtures, seeds {', '.join(map(str, seeds))}")
-    run.runs = [(kind, seed) for seed in seeds for kind in ("curated", "unaligned")]
+    say(
+        f"6/7 train on the CPU: curated, unaligned and learned mixtures, seeds {', '.join(map(str, seeds))}"
+    )
+    run.runs = [(kind, seed) for seed in seeds for kind in KINDS]
     overrides = {"diffusion_samples": DIFFUSION_SAMPLES}
     model, steps = _choose(run, overrides)
     for kind, seed in run.runs:
@@ -103,24 +106,20 @@ def _train_config(steps: int, batch_size: int, seed: int) -> TrainConfig:
 
 
 def evaluate(run: DemoRun) -> None:
-    """6/6: every trained run and the mean-action baseline on the held-out episodes."""
-    say("6/6 evaluate on held-out episodes")
+    """7/7: every trained run and the mean-action baseline on the held-out episodes."""
+    say("7/7 evaluate on held-out episodes of the good datasets")
     first = OctoPolicy.load(run.run_dirs[run.runs[0]])
     spec = first.spec
     eval_samples = {n: episodes_as_samples(run.dataset("std_eval", n), spec) for n in DEMO_DATASETS}
     st = run.dataset_stats
     std = {n: np.asarray(st[n]["action"]["std"]) for n in DEMO_DATASETS}
     mean = {n: np.asarray(st[n]["action"]["mean"]) for n in DEMO_DATASETS}
-    scores: dict[str, list] = {"curated": [], "unaligned": []}
+    scores: dict[str, list] = {kind: [] for kind in KINDS}
     for (kind, seed), run_dir in run.run_dirs.items():
         policy = first if (kind, seed) == run.runs[0] else OctoPolicy.load(run_dir)
         scores[kind].append(evaluate_policy(policy, eval_samples, std, seed=seed))
     baseline = evaluate_mean_baseline(eval_samples, mean, std)
-    run.results["evaluation"] = {
-        "curated": scores["curated"],
-        "unaligned": scores["unaligned"],
-        "mean_action": baseline,
-    }
+    run.results["evaluation"] = {**scores, "mean_action": baseline}
     run.results["summary"] = summarize(scores, baseline)
     demo_report.plot_eval(run.results["summary"], run.plot("evaluation.png"))
 
@@ -180,6 +179,34 @@ def summarize(scores: dict[str, list], baseline: dict) -> dict[str, Any]:
         "datasets": {n: {m: v[m] for m in METRICS} for n, v in baseline["datasets"].items()},
     }
     out["verdict"] = _verdict(out["curated"], out["unaligned"], out["mean_action"])
+    if "learned" in out:
+        out["learned_verdict"] = learned_verdict(scores["learned"], scores["curated"])
+    return out
+
+
+def learned_verdict(learned: list[dict], balanced: list[dict]) -> dict[str, Any]:
+    """The learned (QA-filtered) mixture against the size-balanced one, per seed's scores on the
+    good datasets: the mean action error and the worst dataset's, each with the seeds' spread;
+    "better" only when the gap exceeds the larger spread."""
+
+    def stat(runs: list[dict], worst: bool) -> dict[str, float]:
+        values = [
+            max(r["datasets"][n]["action_mse"] for n in r["datasets"]) if worst else r["action_mse"]
+            for r in runs
+        ]
+        return {"mean": float(np.mean(values)), "spread": float(np.ptp(values)), "values": values}
+
+    out = {}
+    for key, worst in (("mean_error", False), ("worst_dataset_error", True)):
+        a, b = stat(learned, worst), stat(balanced, worst)
+        gap = b["mean"] - a["mean"]
+        out[key] = {
+            "learned": a,
+            "balanced": b,
+            "gap": gap,
+            "better": gap > max(a["spread"], b["spread"]),
+        }
+    out["better"] = out["mean_error"]["better"] and out["worst_dataset_error"]["better"]
     return out
 
 
