@@ -4,11 +4,11 @@ group distributionally robust optimization (Xie et al. 2023) over the datasets o
 1. A **reference** policy trains on the mixture's initial (size-balanced) weights.
 2. A **proxy** policy of the same size trains from the same initialization while, every step,
    each dataset's weight moves by exponentiated gradient on its clipped excess loss, the mean
-   over its samples in the batch of max(proxy loss - reference loss, 0)::
+   over its samples in the batch of proxy loss - reference loss, clipped at 0::
 
        alpha <- normalize(alpha * exp(step_size * excess));  alpha <- (1 - c) alpha + c p0
 
-   smoothed toward the initial weights p0. The proxy's loss weighs each sample by
+   smoothed toward the initial weights p0 (c = 1e-3, DoReMi's; step size 0.2, see RemixConfig). The proxy's loss weighs each sample by
    alpha / p0 of its dataset (the batches are drawn with p0: importance weighting, as DoReMi).
 3. The result is alpha averaged over the proxy's steps.
 
@@ -44,15 +44,18 @@ from oxe_pipeline.stream import Stream
 @dataclasses.dataclass(frozen=True)
 class RemixConfig:
     """The learning run: model size, steps of the reference and proxy runs, batch, seed, the
-    exponentiated-gradient step size and smoothing (DoReMi's defaults: 1.0 and 1e-3), action
-    bins, optimizer settings and text encoder."""
+    exponentiated-gradient step size and smoothing, action bins, optimizer settings and text
+    encoder. DoReMi's step size is 1.0 over 200k steps; on runs of a few hundred steps it
+    swings the weights from one dataset to another within a few steps (measured on the demo's
+    mixture), so the default is 0.2. The reference runs twice as long as the proxy: excess loss
+    is only informative where the reference has learned what can be learned."""
 
     model: str = "dummy"
-    reference_steps: int = 200
-    proxy_steps: int = 200
+    reference_steps: int = 300
+    proxy_steps: int = 150
     batch_size: int = 16
     seed: int = 0
-    step_size: float = 1.0
+    step_size: float = 0.2
     smoothing: float = 1e-3
     bins: int = 100
     learning_rate: float = 1e-3
@@ -109,14 +112,17 @@ def update_weights(alpha, excess, initial, step_size: float, smoothing: float) -
 
 
 def domain_excess(proxy, reference, ids, domains: int, last: np.ndarray) -> np.ndarray:
-    """Per-domain mean clipped excess loss [D] of per-sample losses [B] with dataset ids [B];
-    a domain with no sample in the batch keeps its ``last`` value."""
-    clipped = np.maximum(np.asarray(proxy) - np.asarray(reference), 0.0)
+    """Per-domain clipped excess loss [D] of per-sample losses [B] with dataset ids [B]: the
+    mean of proxy - reference over the domain's samples, clipped at 0. Clipping the mean, not
+    each sample (DoReMi clips per token), keeps a dataset whose per-sample losses are merely
+    noisy from earning excess out of its noise. A domain with no sample in the batch keeps its
+    ``last`` value."""
+    diff = np.asarray(proxy, np.float64) - np.asarray(reference, np.float64)
     out = np.array(last, np.float64)
     for d in range(domains):
         sel = ids == d
         if sel.any():
-            out[d] = clipped[sel].mean()
+            out[d] = max(float(diff[sel].mean()), 0.0)
     return out
 
 

@@ -59,7 +59,7 @@ def bad_mixture(tmp_path_factory):
 
 
 CFG = remix.RemixConfig(
-    model="dummy", reference_steps=50, proxy_steps=50, batch_size=16, text_encoder="hash"
+    model="dummy", reference_steps=80, proxy_steps=50, batch_size=16, text_encoder="hash"
 )
 
 
@@ -146,4 +146,8 @@ def test_binned_loss_is_scale_free_and_masked():
 def test_domain_excess_keeps_absent_domains():
     proxy, ref = np.array([2.0, 1.0, 3.0]), np.array([1.0, 2.0, 1.0])
     out = remix.domain_excess(proxy, ref, np.array([0, 0, 2]), 3, np.array([0.0, 0.7, 0.0]))
-    np.testing.assert_allclose(out, [0.5, 0.7, 2.0])  # clipped mean; domain 1 kept its value
+    np.testing.assert_allclose(out, [0.0, 0.7, 2.0])  # the mean, clipped; domain 1 kept its value
+    noisy = remix.domain_excess(
+        np.array([3.0, 0.0]), np.array([1.5, 1.5]), np.array([0, 0]), 1, [0]
+    )
+    assert noisy[0] == 0.0  # noise around the reference earns no excess

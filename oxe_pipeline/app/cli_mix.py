@@ -71,11 +71,13 @@ def mix_build(mixture, data_dir, out_path, overrides, as_json):
     help="The learned mixture file (LEARNED.toml; .json and .png written beside it).",
 )
 @click.option("--model", default="dummy", show_default=True, help="Size of both policies.")
-@click.option("--reference-steps", type=click.IntRange(min=1), default=200, show_default=True)
-@click.option("--proxy-steps", type=click.IntRange(min=1), default=200, show_default=True)
+@click.option("--reference-steps", type=click.IntRange(min=1), default=300, show_default=True)
+@click.option("--proxy-steps", type=click.IntRange(min=1), default=150, show_default=True)
 @click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--step-size", type=float, default=1.0, show_default=True, help="DoReMi's eta.")
+@click.option(
+    "--step-size", type=float, default=0.2, show_default=True, help="The weights' learning rate."
+)
 @click.option(
     "--smoothing", type=float, default=1e-3, show_default=True, help="Toward the initial weights."
 )

@@ -27,7 +27,7 @@ BAD_DATASET = "jaco_play"
 BAD_SIZE = 1.5  # episodes, against each good dataset's
 PLANTED = {"duplicate": 0.15, "idle": 0.15}  # shares of its episodes; the rest random actions
 QA_FILTERS = ["duplicate", "idle"]
-LEARN_STEPS = (150, 150)  # reference, proxy (the smallest model, batch 16)
+LEARN_STEPS = (300, 150)  # reference, proxy (the smallest model, batch 16)
 
 
 def generate_bad(run: DemoRun) -> None:
