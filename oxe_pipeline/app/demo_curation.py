@@ -3,7 +3,7 @@ planted, and `oxe mix learn` giving the bad dataset less than its balanced share
 of the learned (QA-filtered) mixture against the size-balanced one is made in demo_train.
 
 The bad dataset is jaco_play in its real raw schema (it stores its actions, so what is planted
-survives conversion), 1.5x the size of each good dataset so size balancing gives it the largest
+survives conversion), 1.5x the size of each good dataset so size balancing gives it a large
 share: most episodes' actions are noise nothing in the images explains, some are exact
 duplicates of its clean episodes and some hold still for a stretch (the defects of
 ``synth.defects``).
@@ -112,6 +112,10 @@ def learn(run: DemoRun, stream: dict[str, Any]) -> None:
     run.manifests["learned"] = os.path.join(run.out_dir, "manifest_learned.json")
     manifest.write_manifest(m, run.manifests["learned"])
     bad = next(d for d in m["datasets"] if d["name"] == BAD_DATASET)
+    balanced = manifest.load_manifest(run.manifests["curated"], verify=False)
+    run.results["qa"]["balanced_share"] = next(
+        d["weight"] for d in balanced["datasets"] if d["name"] == BAD_DATASET
+    )
     run.results["learned"] = {
         "datasets": s["datasets"],
         "seconds": s["seconds"],

@@ -293,7 +293,8 @@ def _curation_section(r: dict[str, Any]) -> list[str]:
         "",
         f"`{bad}` was generated in its real schema with most episodes' actions replaced by noise "
         "nothing in the images explains, some episodes exact copies of others and some holding still "
-        "for a stretch. It is the largest dataset, so size balancing gives it the largest share.",
+        "for a stretch. It has the most episodes, so size balancing gives it a large share "
+        f"({r['qa'].get('balanced_share', 0):.0%} of the samples).",
         "",
         "`oxe qa` on the converted data (flagged episodes per dataset):",
         "",
@@ -317,7 +318,7 @@ def _curation_section(r: dict[str, Any]) -> list[str]:
         f'{learned["config"]["proxy_steps"]} proxy steps) on the mixture with `exclude_qa = ["duplicate", "idle"]` '
         f"(which left {rem['episodes']} episodes, {rem['frames']} frames, of `{bad}` out):",
         "",
-        "| dataset | balanced share | learned share | ratio |",
+        "| dataset | initial share (size-balanced, QA-filtered) | learned share | ratio |",
         "|---|---|---|---|",
     ]
     for d in learned["datasets"]:
