@@ -122,13 +122,26 @@ def test_every_stage_straight_from_the_bucket(store, raw_bridge, tmp_path):
     assert result["steps"] == 3 and result["last_loss"] > 0
 
 
+@pytest.fixture(scope="module")
+def raw_bridge_many(tmp_path_factory) -> str:
+    """A raw bridge_dataset of 30 short episodes: enough one-episode units that a kill after
+    the second finished one lands while most are still to do (8 are converted before a
+    polling loop can react on a fast machine)."""
+    return samples.generate_dataset(
+        "bridge_dataset",
+        str(tmp_path_factory.mktemp("raw_many")),
+        episodes={"train": 30},
+        length=(5, 8),
+    )
+
+
 def _staged_markers(staging: str) -> int:
     return sum(n.endswith(".done.json") for n in files.listdir(staging))
 
 
-def test_killed_conversion_resumes_to_the_same_bytes(store, raw_bridge, tmp_path):
+def test_killed_conversion_resumes_to_the_same_bytes(store, raw_bridge_many, tmp_path):
     src = f"{bucket(store, 'src')}/bridge_dataset/1.0.0"
-    upload_tree(raw_bridge, src)
+    upload_tree(raw_bridge_many, src)
     data = bucket(store, "data")
     cmd = [*OXE, "convert", "bridge_dataset", "--src", src, "--out", data]
     cmd += ["--episodes-per-shard", "1", *SIZES]
@@ -142,12 +155,12 @@ def test_killed_conversion_resumes_to_the_same_bytes(store, raw_bridge, tmp_path
     assert proc.poll() is None, f"finished before it could be killed: {proc.stderr.read()}"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
-    assert 2 <= _staged_markers(staging) < 8
+    assert 2 <= _staged_markers(staging) < 30
     assert stats.find_datasets(data) == []  # nothing half-published is visible
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "resumed" in out.stdout
-    local = local_conversion(raw_bridge, str(tmp_path / "local"), 1)
+    local = local_conversion(raw_bridge_many, str(tmp_path / "local"), 1)
     remote = f"{data}/bridge_dataset/1.0.0"
     assert stats.find_datasets(data) == [remote]
     assert shard_hashes(remote) == shard_hashes(local)

@@ -3,7 +3,7 @@ planted, and `oxe mix learn` giving the bad dataset less than its balanced share
 of the learned (QA-filtered) mixture against the size-balanced one is made in demo_train.
 
 The bad dataset is jaco_play in its real raw schema (it stores its actions, so what is planted
-survives conversion), 1.5x the size of each good dataset so size balancing gives it a large
+survives conversion), 3x the size of each good dataset so size balancing gives it a large
 share: most episodes' actions are noise nothing in the images explains, some are exact
 duplicates of its clean episodes and some hold still for a stretch (the defects of
 ``synth.defects``).
@@ -24,7 +24,7 @@ from oxe_pipeline.stream import manifest
 from oxe_pipeline.synth import defects
 
 BAD_DATASET = "jaco_play"
-BAD_SIZE = 1.5  # episodes, against each good dataset's
+BAD_SIZE = 3.0  # episodes, against each good dataset's
 PLANTED = {"duplicate": 0.15, "idle": 0.15}  # shares of its episodes; the rest random actions
 QA_FILTERS = ["duplicate", "idle"]
 LEARN_STEPS = (300, 150)  # reference, proxy (the smallest model, batch 16)
