@@ -64,7 +64,9 @@ def train_policies(run: DemoRun) -> None:
 
 def _choose(run: DemoRun, overrides: dict) -> tuple[str, int]:
     """The model and steps per run, recorded in results["choice"] and printed."""
-    reserve = 60 + 25 * len(run.runs)  # evaluation and the report
+    reserve = 90 + 30 * len(
+        run.runs
+    )  # evaluation, the report and a margin (measured: 15.0 min at 60 + 25)
     model, steps, why = choose_model(
         run.model,
         run.steps,
