@@ -15,8 +15,8 @@
     action head      diffusion on the readout embedding (``diffusion.py``)
 
 Every token group has its own learned position embedding. Images come in as uint8 (scaled to
-[-1, 1] here, on the accelerator) or as floats already in [-1, 1]. Attention runs per query
-block over only the keys the rules let it see, through ``jax.nn.dot_product_attention`` (fused
+[-1, 1] here, on the accelerator) or as floats already in [-1, 1]. Attention (``attention.py``) runs per
+query block over only the keys the rules let it see, through ``jax.nn.dot_product_attention`` (fused
 kernels where the backend has them; explicit einsums on CPU); matmuls run in
 bfloat16 with float32 parameters and accumulation on accelerators (``compute_dtype``).
 """
@@ -24,7 +24,6 @@ bfloat16 with float32 parameters and accumulation on accelerators (``compute_dty
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any
 
 import flax.linen as nn
@@ -32,11 +31,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from octo_train.attention import (
+    OBS,
+    READOUT,
+    TASK,
+    Block,
+    attention_chunks,
+    attention_mask,
+    structural_mask,
+)
 from octo_train.config import ModelConfig
 from octo_train.diffusion import DiffusionHead
 from oxe_pipeline.core import schema
-
-TASK, OBS, READOUT = 0, 1, 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,29 +93,6 @@ def token_layout(spec: ModelSpec, cfg: ModelConfig) -> list[tuple[str, int, int,
         groups += [(f"obs_{role}_{t}", OBS, t, n[role]) for role, _ in spec.cameras]
         groups.append((f"readout_{t}", READOUT, t, 1))
     return groups
-
-
-def structural_mask(layout: list[tuple[str, int, int, int]]) -> np.ndarray:
-    """The block-wise attention rules as a bool [N, N] matrix (query, key), before padding."""
-    kinds = np.concatenate([[k] * c for _, k, _, c in layout])
-    steps = np.concatenate([[t] * c for _, _, t, c in layout])
-    q_kind, k_kind = kinds[:, None], kinds[None, :]
-    q_t, k_t = steps[:, None], steps[None, :]
-    to_task = k_kind == TASK
-    to_past_obs = (k_kind == OBS) & (k_t <= q_t)
-    mask = np.where(q_kind == TASK, to_task, to_task | to_past_obs)
-    mask &= k_kind != READOUT  # nothing attends to readouts ...
-    n = len(kinds)
-    mask[np.arange(n), np.arange(n)] = True  # ... except each token (readouts too) to itself
-    return mask
-
-
-def attention_mask(structural: np.ndarray, key_valid: jnp.ndarray) -> jnp.ndarray:
-    """Combine the rules with per-sample key validity [B, N] -> [B, 1, N, N] (diagonal kept, so
-    no row is empty)."""
-    n = structural.shape[0]
-    eye = jnp.eye(n, dtype=bool)
-    return ((jnp.asarray(structural)[None] & key_valid[:, None, :]) | eye[None])[:, None]
 
 
 def sincos_2d(grid: tuple[int, int], dim: int) -> np.ndarray:
@@ -164,78 +147,6 @@ def scale_image(img: jnp.ndarray) -> jnp.ndarray:
     """uint8 pixels -> float32 in [-1, 1]; floats (already in [-1, 1]) pass as float32."""
     x = img.astype(jnp.float32)
     return x / 127.5 - 1.0 if img.dtype == jnp.uint8 else x
-
-
-def attention_chunks(layout: list[tuple[str, int, int, int]]) -> tuple[tuple[int, int, int], ...]:
-    """Query blocks that can skip keys: (query start, query end, key end) per timestep. Task
-    tokens attend to task tokens only and a timestep's tokens to nothing after it, so each block
-    needs only the keys before its end (3/4 of the full matrix at window 2, about half at long
-    windows). Checked against the rules, so a layout change cannot drop a key silently."""
-    chunks, start, end, current = [], 0, 0, None
-    for _, _, t, count in layout:
-        if t != current and end > start:
-            chunks.append((start, end, end))
-            start = end
-        current, end = t, end + count
-    chunks.append((start, end, end))
-    rules = structural_mask(layout)
-    assert all(not rules[a:b, e:].any() for a, b, e in chunks), "attention chunks drop keys"
-    return tuple(chunks)
-
-
-def _attention_core(q, k, v, mask):
-    """Softmax attention q [B, T, h, d], k/v [B, S, h, d], mask [B, 1, T, S] -> [B, T, h, d]:
-    ``jax.nn.dot_product_attention`` (fused kernels on GPU/TPU); on CPU explicit einsums, which
-    XLA's CPU backend runs 1.5x faster than its generic path (benchmarks/bench_train)."""
-    if jax.default_backend() != "cpu":
-        return jax.nn.dot_product_attention(q, k, v, mask=mask)
-    scores = jnp.einsum("bqhd,bkhd->bhqk", q, k) / np.sqrt(q.shape[-1]).astype(q.dtype)
-    scores = jnp.where(mask, scores, jnp.finfo(scores.dtype).min)
-    return jnp.einsum("bhqk,bkhd->bqhd", jax.nn.softmax(scores, axis=-1), v)
-
-
-def blockwise_attention(query, key, value, bias=None, mask=None, chunks=None, **kwargs):
-    """Flax's attention function contract (q, k, v [B, N, heads, head_dim]; mask [B, 1, N, N])
-    computed per query chunk over only the keys it may see (``attention_chunks``); attention
-    dropout, when asked for, goes through Flax's own implementation over the full matrix."""
-    if kwargs.get("dropout_rate", 0.0) > 0.0 and not kwargs.get("deterministic", True):
-        return nn.dot_product_attention(query, key, value, bias, mask, **kwargs)
-    chunks = chunks or ((0, query.shape[1], key.shape[1]),)
-    outs = [
-        _attention_core(query[:, a:b], key[:, :e], value[:, :e], mask[..., a:b, :e])
-        for a, b, e in chunks
-    ]
-    return outs[0] if len(outs) == 1 else jnp.concatenate(outs, axis=1)
-
-
-class Block(nn.Module):
-    """A pre-norm transformer block: tokens [B, N, width] with a bool mask [B, 1, N, N] ->
-    tokens [B, N, width]."""
-
-    width: int
-    heads: int
-    mlp_ratio: int
-    dropout: float
-    dtype: Any = jnp.float32
-    chunks: tuple[tuple[int, int, int], ...] | None = None  # attention_chunks of the layout
-
-    @nn.compact
-    def __call__(self, x, mask, train: bool):
-        y = nn.LayerNorm()(x).astype(self.dtype)
-        y = nn.MultiHeadDotProductAttention(
-            num_heads=self.heads,
-            dropout_rate=self.dropout,
-            deterministic=not train,
-            dtype=self.dtype,
-            attention_fn=functools.partial(blockwise_attention, chunks=self.chunks),
-        )(y, y, mask=mask)
-        x = x + y.astype(jnp.float32)
-        y = nn.LayerNorm()(x).astype(self.dtype)
-        y = nn.Dense(self.width * self.mlp_ratio, dtype=self.dtype)(y)
-        y = nn.gelu(y)
-        y = nn.Dropout(self.dropout, deterministic=not train)(y)
-        y = nn.Dense(self.width, dtype=self.dtype)(y)
-        return x + y.astype(jnp.float32)
 
 
 def compute_dtype(cfg: ModelConfig):

@@ -6,21 +6,18 @@ import numpy as np
 import pytest
 
 from octo_train import diffusion
-from octo_train.config import model_config
-from octo_train.learner import dummy_inputs
-from octo_train.model import (
+from octo_train.attention import (
     OBS,
     READOUT,
     TASK,
-    ModelSpec,
-    Octo,
     attention_chunks,
     attention_mask,
     blockwise_attention,
-    count_params,
     structural_mask,
-    token_layout,
 )
+from octo_train.config import model_config
+from octo_train.learner import dummy_inputs
+from octo_train.model import ModelSpec, Octo, count_params, token_layout
 
 SPEC = ModelSpec((("primary", (256, 256)), ("wrist", (128, 128))), 2, 4, 7, 512)
 
