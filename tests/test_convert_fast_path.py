@@ -3,6 +3,7 @@ the image codec's recipe, units run as pieces write the same bytes, and a run of
 
 import hashlib
 import os
+import threading
 
 import numpy as np
 import pytest
@@ -196,23 +197,47 @@ def test_units_run_as_pieces_write_the_same_dataset(raw, whole, tmp_path, monkey
     assert not [f for f in os.listdir(result.path) if ".part-" in f]
 
 
+def test_the_last_piece_of_a_unit_assembles_it_on_its_worker(raw, whole, tmp_path, monkeypatch):
+    monkeypatch.setattr(beam_pipeline, "PIECE_EPISODES", 2)
+    assembled = []
+    real_concatenate = pieces.tfrecord.concatenate
+
+    def concatenate(path, parts):
+        assembled.append((os.path.basename(path), threading.current_thread().name))
+        return real_concatenate(path, parts)
+
+    monkeypatch.setattr(pieces.tfrecord, "concatenate", concatenate)
+    opts = convert.ConvertOptions(progress=False, episodes_per_shard=5, pipeline_args=THREADS)
+    result = convert.convert(registry.get(BRIDGE), raw, str(tmp_path), opts)
+    shards = [name for name, _ in assembled]
+    assert len(shards) == len(set(shards)) > 0  # each split unit assembled once
+    main = threading.main_thread().name
+    assert all(thread != main for _, thread in assembled)  # by the workers, not the launcher
+    assert _digests(result.path) == _digests(whole)
+
+
 def test_a_run_of_pieces_resumes_from_its_parts(raw, whole, tmp_path, monkeypatch):
     monkeypatch.setattr(beam_pipeline, "PIECE_EPISODES", 2)
-    real_assemble = pieces.assemble_unit
+    monkeypatch.setattr(pieces, "_claim", lambda *a: False)  # no worker assembles: the launcher
+    real_remaining = pieces.assemble_remaining
 
     def crash(*args):
         raise RuntimeError("killed before assembling")
 
-    monkeypatch.setattr(beam_pipeline, "assemble_unit", crash)
+    monkeypatch.setattr(beam_pipeline, "assemble_remaining", crash)
     opts = convert.ConvertOptions(progress=False, episodes_per_shard=5, pipeline_args=THREADS)
     with pytest.raises(Exception, match="killed before assembling"):
         convert.convert(registry.get(BRIDGE), raw, str(tmp_path), opts)
     staged = os.path.join(tmp_path, BRIDGE, ".1.0.0.incomplete")
     parts = [f for f in os.listdir(staged) if ".part-" in f and f.endswith(".done.json")]
     assert len(parts) == 5  # every piece of the multi-piece units finished
+    shard = next(f for f in os.listdir(staged) if ".part-" in f).split(".part-")[0]
+    open(os.path.join(staged, f"{shard}.part-claim"), "w").close()  # a killed run's claim
 
     converted = []
-    monkeypatch.setattr(beam_pipeline, "assemble_unit", real_assemble)
+    monkeypatch.undo()
+    monkeypatch.setattr(beam_pipeline, "PIECE_EPISODES", 2)
+    assert beam_pipeline.assemble_remaining is real_remaining
     real_convert = units._convert_episodes
     monkeypatch.setattr(
         units, "_convert_episodes", lambda *a: converted.append(a[1]) or real_convert(*a)

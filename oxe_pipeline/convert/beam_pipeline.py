@@ -3,12 +3,13 @@ their statistics merged per split into the staging folder; a worker's failure co
 error it reported. Beam is imported only when a pipeline is built or run.
 
 The pipeline keeps to the transforms every Beam runner executes (the DirectRunner, Dask,
-Dataflow, Flink, Spark): Create, Reshuffle, ParDo, GroupByKey and Map:
-``Create(pieces) -> Reshuffle -> ParDo(convert a piece)``, and where a unit was split,
-``-> GroupByKey(shard) -> Map(assemble the shard)``. Its elements are pieces of units
+Dataflow, Flink, Spark): Create, Reshuffle and ParDo:
+``Create(pieces) -> Reshuffle -> ParDo(convert a piece)``. Its elements are pieces of units
 (``convert.pieces``): with several workers and few units a unit is split into pieces of about
 PIECE_EPISODES episodes, so that a few units still spread evenly, and its shard is assembled
-from their parts; otherwise a piece is a whole unit. Each unit's statistics are saved by its
+from their parts by the worker of the piece that finished last; otherwise a piece is a whole
+unit. The pipeline has Create, Reshuffle and ParDo only: a GroupByKey to gather a unit's
+pieces cost the DaskRunner a shuffle of more tasks than the conversion's own. Each unit's statistics are saved by its
 worker and merged per split, in the plan's shard order, by the launching process once the
 pipeline is done (rather than by a CombineFn), so that the merge order, and with it every byte
 of the statistics, does not depend on the runner."""
@@ -25,9 +26,10 @@ from oxe_pipeline.convert.pieces import (
     PIECE_EPISODES,
     SPLIT_BELOW_UNITS,
     WorkPiece,
-    assemble_unit,
+    assemble_remaining,
     convert_piece,
     plan_pieces,
+    release_claims,
 )
 from oxe_pipeline.convert.staging import FAILURE_FILE
 from oxe_pipeline.convert.units import (
@@ -59,25 +61,21 @@ def run_pipeline(
     import apache_beam as beam
     from apache_beam.options.pipeline_options import PipelineOptions
 
+    name = converter.std.name
     pieces = plan_pieces(units, _piece_episodes(options, len(units), staging_dir))
+    release_claims(name, pieces, staging_dir)
     args = runner_args(options, len(pieces))
     pipeline = None
     try:
         pipeline = beam.Pipeline(options=PipelineOptions(args))
         with pipeline:
-            converted = (
+            (
                 pipeline
                 | "Pieces" >> beam.Create(pieces)
                 | "Spread" >> beam.Reshuffle()
                 | "Convert" >> beam.ParDo(_convert_dofn(converter, staging_dir, fingerprint))
             )
-            if any(p.count > 1 for p in pieces):  # units of several pieces: assemble them
-                name = converter.std.name
-                (
-                    converted
-                    | "ByShard" >> beam.GroupByKey()
-                    | "Assemble" >> beam.Map(_assemble, name, staging_dir, fingerprint)
-                )
+        assemble_remaining(name, pieces, staging_dir, fingerprint)
     except Exception as exc:
         _raise_reported_failure(staging_dir)
         if isinstance(exc, OxeError):
@@ -176,8 +174,8 @@ def _convert_dofn(converter: EpisodeConverter, staging_dir: str, fingerprint: st
     import apache_beam as beam
 
     class ConvertPiece(beam.DoFn):
-        """Piece in -> (its unit's shard name, piece) out, after writing the piece's part (or
-        its unit's shard)."""
+        """Piece in, nothing out: writes the piece's part (or its unit's shard), and its unit's
+        shard when it is the unit's last piece to finish."""
 
         def __init__(self):
             self.converter = converter
@@ -189,15 +187,9 @@ def _convert_dofn(converter: EpisodeConverter, staging_dir: str, fingerprint: st
 
         def process(self, piece: WorkPiece):
             convert_piece(self.converter, piece, self.staging_dir, self.fingerprint)
-            yield piece.unit.shard_name(self.converter.std.name), piece
+            return ()
 
     return ConvertPiece()
-
-
-def _assemble(item, dataset: str, staging_dir: str, fingerprint: str) -> None:
-    """(shard name, its pieces): assemble the unit's shard from its parts (``convert.pieces``)."""
-    _, pieces = item
-    assemble_unit(dataset, list(pieces), staging_dir, fingerprint)
 
 
 def merge_in_shard_order(indexed: Sequence[tuple[int, stats.StatsAccumulator]]):

@@ -10,11 +10,19 @@ its statistics and its done marker, then removes its parts; a killed run resumes
 finished parts (a part is valid, like a shard, only for the same run fingerprint).
 
 A unit of a single piece is converted straight into its shard, as without pieces.
+
+Whichever piece of a unit finishes last assembles it, on its worker, while the other workers go
+on converting: a piece that finds every part of its unit done takes the unit's claim
+(``SHARD.part-claim``, created exclusively) and assembles. So the pipeline needs no GroupByKey,
+whose shuffle cost a runner such as Dask more tasks than the conversion itself. The launching
+process assembles whatever no worker did (``assemble_remaining``: a claim left by a killed run,
+a worker killed while assembling).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Sequence
 from typing import Any
 
@@ -66,18 +74,23 @@ def plan_pieces(units: Sequence[WorkUnit], piece_episodes: int | None) -> list[W
     pieces = []
     for unit in units:
         n = unit.num_episodes
-        count = max(1, -(-n // piece_episodes)) if piece_episodes else 1
-        bounds = [unit.start + n * i // count for i in range(count + 1)]
-        for i in range(count):
-            pieces.append(WorkPiece(unit, bounds[i], bounds[i + 1], i, count))
+        pieces.extend(unit_pieces(unit, max(1, -(-n // piece_episodes)) if piece_episodes else 1))
     return pieces
+
+
+def unit_pieces(unit: WorkUnit, count: int) -> list[WorkPiece]:
+    """``unit`` as ``count`` pieces of as even a size as can be, in order."""
+    n = unit.num_episodes
+    bounds = [unit.start + n * i // count for i in range(count + 1)]
+    return [WorkPiece(unit, bounds[i], bounds[i + 1], i, count) for i in range(count)]
 
 
 def convert_piece(
     converter: EpisodeConverter, piece: WorkPiece, staging_dir: str, fingerprint: str
 ) -> None:
-    """Convert one piece into its part (a single piece: straight into its unit's shard); nothing
-    to do when the part, or its whole unit, is already finished."""
+    """Convert one piece into its part (a single piece: straight into its unit's shard), then, if
+    every part of its unit is done and no other piece claimed it, assemble the unit's shard.
+    Nothing to convert when the part, or its whole unit, is already finished."""
     dataset = converter.std.name
     if piece.count == 1:
         convert_unit(converter, piece.unit, staging_dir, fingerprint)
@@ -85,6 +98,49 @@ def convert_piece(
     if load_marker(staging_dir, piece.unit.shard_name(dataset), fingerprint) is not None:
         return
     convert_unit(converter, piece.part, staging_dir, fingerprint, name=piece.part_name(dataset))
+    siblings = unit_pieces(piece.unit, piece.count)
+    names = [p.part_name(dataset) for p in siblings]
+    if all(load_marker(staging_dir, n, fingerprint) for n in names) and _claim(
+        dataset, piece.unit, staging_dir
+    ):
+        assemble_unit(dataset, siblings, staging_dir, fingerprint)
+
+
+def _claim_path(dataset: str, unit: WorkUnit, staging_dir: str) -> str:
+    return files.join(staging_dir, f"{unit.shard_name(dataset)}{PART_INFIX}claim")
+
+
+def _claim(dataset: str, unit: WorkUnit, staging_dir: str) -> bool:
+    """Whether this process takes the right to assemble ``unit`` (the first to ask does; pieces
+    run only with a local or mounted staging folder, where an exclusive create is atomic)."""
+    if files.is_url(staging_dir):
+        return False  # the launching process assembles (``assemble_remaining``)
+    try:
+        os.close(os.open(_claim_path(dataset, unit, staging_dir), os.O_CREAT | os.O_EXCL))
+    except FileExistsError:
+        return False
+    return True
+
+
+def release_claims(dataset: str, pieces: Sequence[WorkPiece], staging_dir: str) -> None:
+    """Remove the assembly claims a killed run left, before a run starts (the output lock makes
+    this run the only writer)."""
+    for piece in pieces:
+        if piece.index == 0 and piece.count > 1:
+            path = _claim_path(dataset, piece.unit, staging_dir)
+            if files.exists(path):
+                files.remove(path)
+
+
+def assemble_remaining(
+    dataset: str, pieces: Sequence[WorkPiece], staging_dir: str, fingerprint: str
+) -> None:
+    """Assemble every unit of several pieces whose shard no worker assembled (after the pipeline,
+    in the launching process)."""
+    for piece in pieces:
+        if piece.index == 0 and piece.count > 1:
+            siblings = unit_pieces(piece.unit, piece.count)
+            assemble_unit(dataset, siblings, staging_dir, fingerprint)
 
 
 def assemble_unit(

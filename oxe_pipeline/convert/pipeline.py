@@ -7,7 +7,7 @@ in any order, a rerun skips units already finished, and the result is the same b
 
     plan_units ──> plan_pieces ──> beam.Create ──> Reshuffle ──> ConvertPiece (parse,
         standardize, images, serialize, stream the records into the shard or the piece's part,
-        done marker)   └──> (a unit of several pieces) GroupByKey(shard) ──> assemble the shard
+        done marker; the last piece of a unit to finish assembles the unit's shard)
     statistics of each split merged in shard order; finalize: dataset_info.json, features.json,
     reports, statistics ──> rename into place
 
