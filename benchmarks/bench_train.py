@@ -1,6 +1,7 @@
 """Training speed: train-step samples/s of octo-tiny at batch 8 (primary 256, wrist 128, window
-2, chunk 4, random inputs) with early goal fusion, against late fusion measured in the same run
-and next to Octo's own figure on this machine class; forward-only likewise. On a GPU, also
+2, chunk 4, random inputs) with early goal fusion, against late fusion and against bfloat16
+matmuls (float32 accumulation) measured in the same run, and next to Octo's own figure on this
+machine class; forward-only likewise. On a GPU, also
 octo-small at batch 64 and 256 in bfloat16, with its model FLOPs utilization."""
 
 from __future__ import annotations
@@ -38,103 +39,149 @@ def _inputs(spec, batch, rng):
     return inputs, actions, mask
 
 
-def measure(size: str, batch: int = 8, repeats: int = 5, **overrides) -> dict:
-    import jax
-    import jax.numpy as jnp
+class _Subject:
+    """One model configuration ready to time: compiled train step and forward on fixed inputs."""
 
-    from octo_train.config import TrainConfig, model_config
-    from octo_train.learner import Learner
-    from octo_train.model import ModelSpec, count_params
+    def __init__(self, size: str, batch: int, **overrides):
+        import jax
+        import jax.numpy as jnp
 
-    spec = ModelSpec((("primary", (256, 256)), ("wrist", (128, 128))), 2, 4, 7, 512)
-    cfg = model_config(size, **overrides)
-    learner = Learner(cfg, spec, TrainConfig(batch_size=batch))
-    params, opt = learner.init()
-    inputs, actions, mask = _inputs(spec, batch, np.random.default_rng(0))
-    noisy = jnp.zeros((batch, spec.window, spec.horizon * spec.action_dim))
-    k = jnp.zeros((batch, spec.window), jnp.int32)
-    t0 = time.perf_counter()
-    params, opt, m = learner.train_step(params, opt, 0, inputs, actions, mask)
-    jax.block_until_ready(m)
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(learner.forward(params, inputs, noisy, k))
-    steps, forwards = [], []  # medians: this shared VM's step times vary by up to 2x
-    for step in range(repeats):
+        from octo_train.config import TrainConfig, model_config
+        from octo_train.learner import Learner
+        from octo_train.model import ModelSpec, count_params
+
+        spec = ModelSpec((("primary", (256, 256)), ("wrist", (128, 128))), 2, 4, 7, 512)
+        self.cfg, self.batch = model_config(size, **overrides), batch
+        self.learner = Learner(self.cfg, spec, TrainConfig(batch_size=batch))
+        self.params, self.opt = self.learner.init()
+        self.data = _inputs(spec, batch, np.random.default_rng(0))
+        self.noisy = jnp.zeros((batch, spec.window, spec.horizon * spec.action_dim))
+        self.k = jnp.zeros((batch, spec.window), jnp.int32)
+        self.step_no, self.steps, self.forwards = 0, [], []
+        self.compile_s = self._time(self._step)
+        self._time(self._forward)
+        self.params_count = count_params(self.params)
+        self.device = jax.devices()[0]
+
+    @staticmethod
+    def _time(fn) -> float:
+        import jax
+
         t0 = time.perf_counter()
-        params, opt, m = learner.train_step(params, opt, step + 1, inputs, actions, mask)
-        jax.block_until_ready(m)
-        steps.append(time.perf_counter() - t0)
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(learner.forward(params, inputs, noisy, k))
-        forwards.append(time.perf_counter() - t0)
-    train_s, forward_s = float(np.median(steps)), float(np.median(forwards))
-    flops = None
-    try:
-        cost = (
-            jax.jit(
-                learner.train_step.__wrapped__
-                if hasattr(learner.train_step, "__wrapped__")
-                else learner.train_step
-            )
-            .lower(params, opt, 0, inputs, actions, mask)
-            .compile()
-            .cost_analysis()
+        jax.block_until_ready(fn())
+        return time.perf_counter() - t0
+
+    def _step(self):
+        self.params, self.opt, m = self.learner.train_step(
+            self.params, self.opt, self.step_no, *self.data
         )
-        cost = cost[0] if isinstance(cost, list) else cost
-        flops = float(cost.get("flops", 0)) or None
-    except Exception:
-        pass
-    return {
-        "size": size,
-        "fusion": cfg.goal_fusion,
-        "dtype": cfg.compute_dtype,
-        "params": count_params(params),
-        "train_samples_per_s": batch / train_s,
-        "forward_samples_per_s": batch / forward_s,
-        "step_s": train_s,
-        "compile_s": compile_s,
-        "flops_per_step": flops,
-        "device": jax.devices()[0].device_kind,
-        "platform": jax.devices()[0].platform,
-    }
+        self.step_no += 1
+        return m
+
+    def _forward(self):
+        return self.learner.forward(self.params, self.data[0], self.noisy, self.k)
+
+    def time_once(self) -> None:
+        self.steps.append(self._time(self._step))
+        self.forwards.append(self._time(self._forward))
+
+    def result(self) -> dict:
+        train_s, forward_s = float(np.median(self.steps)), float(np.median(self.forwards))
+        return {
+            "fusion": self.cfg.goal_fusion,
+            "dtype": self.cfg.compute_dtype,
+            "params": self.params_count,
+            "train_samples_per_s": self.batch / train_s,
+            "forward_samples_per_s": self.batch / forward_s,
+            "step_s": train_s,
+            "compile_s": self.compile_s,
+            "flops_per_step": self._flops(),
+            "device": self.device.device_kind,
+            "platform": self.device.platform,
+        }
+
+    def _flops(self) -> float | None:
+        import jax
+
+        step = self.learner.train_step
+        try:
+            compiled = (
+                jax.jit(getattr(step, "__wrapped__", step))
+                .lower(self.params, self.opt, 0, *self.data)
+                .compile()
+            )
+            cost = compiled.cost_analysis()
+            cost = cost[0] if isinstance(cost, list) else cost
+            return float(cost.get("flops", 0)) or None
+        except Exception:
+            return None
+
+
+def measure_interleaved(
+    variants: list[dict], size: str = "octo-tiny", batch: int = 8, repeats: int = 5
+) -> list[dict]:
+    """Each variant (model_config overrides) compiled, then timed in turns, one train step and
+    one forward each per round, for ``repeats`` rounds: a slow spell of this shared VM hits all
+    of them alike. Medians per variant."""
+    subjects = [_Subject(size, batch, **v) for v in variants]
+    for _ in range(repeats):
+        for s in subjects:
+            s.time_once()
+    return [s.result() for s in subjects]
+
+
+def measure(size: str, batch: int = 8, repeats: int = 5, **overrides) -> dict:
+    """One configuration's train and forward figures (medians over ``repeats``)."""
+    return measure_interleaved([overrides], size, batch, repeats)[0]
 
 
 def run() -> list[str]:
-    early = measure("octo-tiny")
-    late = measure("octo-tiny", goal_fusion="late")
+    early, late, mixed = measure_interleaved(
+        [{}, {"goal_fusion": "late"}, {"compute_dtype": "bfloat16"}], repeats=7
+    )
     lines = [
         f"octo-tiny ({early['params'] / 1e6:.1f}M parameters) on {early['platform']} "
         f"({early['device']}), batch 8, primary 256 + wrist 128, window 2, chunk 4, random inputs:"
     ]
-    for r in (early, late):
+    for r, what in ((early, "float32"), (late, "float32"), (mixed, "bfloat16 matmuls")):
         lines.append(
-            f"  {r['fusion']} fusion: train {r['train_samples_per_s']:.2f} samples/s "
+            f"  {r['fusion']} fusion, {what}: train {r['train_samples_per_s']:.2f} samples/s "
             f"({r['step_s']:.2f} s/step), forward {r['forward_samples_per_s']:.2f} samples/s "
             f"({8 / r['forward_samples_per_s']:.2f} s per batch)"
         )
     lines.append(
         f"  early fusion against late, same run: train {early['train_samples_per_s'] / late['train_samples_per_s']:.2f}x, "
-        f"forward {early['forward_samples_per_s'] / late['forward_samples_per_s']:.2f}x"
+        f"forward {early['forward_samples_per_s'] / late['forward_samples_per_s']:.2f}x; "
+        f"bfloat16 matmuls against float32: train {mixed['train_samples_per_s'] / early['train_samples_per_s']:.2f}x, "
+        f"forward {mixed['forward_samples_per_s'] / early['forward_samples_per_s']:.2f}x"
     )
     if early["platform"] == "cpu":
-        lo, hi = OCTO_TRAIN_SAMPLES_PER_S
-        ratio = (early["train_samples_per_s"] / hi, early["train_samples_per_s"] / lo)
-        fwd = early["forward_samples_per_s"] * np.array(OCTO_FORWARD_S) / 8
-        lines.append(
-            f"  against Octo's octo-tiny on this machine class ({lo}-{hi} samples/s train, "
-            f"{OCTO_FORWARD_S[0]}-{OCTO_FORWARD_S[1]} s forward; the issue's figures, not re-measured): "
-            f"train {ratio[0]:.2f}-{ratio[1]:.2f}x, forward {fwd[0]:.2f}-{fwd[1]:.2f}x "
-            f"(target {TARGET}x: {'met' if ratio[0] >= TARGET else 'not met'})"
+        lines += _against_octo(early, "float32 (exact; the CPU default)")
+        lines += _against_octo(
+            mixed, "bfloat16 matmuls, float32 accumulation (compute_dtype=bfloat16)"
         )
     if early["flops_per_step"]:
         lines.append(
             f"  {early['flops_per_step'] / 1e9:.0f} GFLOP per train step (XLA cost analysis) -> "
-            f"{early['flops_per_step'] / early['step_s'] / 1e9:.0f} GFLOP/s achieved"
+            f"{early['flops_per_step'] / early['step_s'] / 1e9:.0f} GFLOP/s achieved in float32, "
+            f"{early['flops_per_step'] / mixed['step_s'] / 1e9:.0f} with bfloat16 matmuls"
         )
     lines.append(f"  (first step, compiling: {early['compile_s']:.0f} s)")
     lines += _gpu_lines(early["platform"])
     return lines
+
+
+def _against_octo(r: dict, what: str) -> list[str]:
+    """A CPU measurement against Octo's figures from the issue (the range: both ends)."""
+    lo, hi = OCTO_TRAIN_SAMPLES_PER_S
+    ratio = (r["train_samples_per_s"] / hi, r["train_samples_per_s"] / lo)
+    fwd = r["forward_samples_per_s"] * np.array(OCTO_FORWARD_S) / 8
+    return [
+        f"  {what}, against Octo's octo-tiny on this machine class ({lo}-{hi} samples/s train, "
+        f"{OCTO_FORWARD_S[0]}-{OCTO_FORWARD_S[1]} s forward, float32; the issue's figures, not "
+        f"re-measured): train {ratio[0]:.2f}-{ratio[1]:.2f}x, forward {fwd[0]:.2f}-{fwd[1]:.2f}x "
+        f"(target {TARGET}x over the whole range: {'met' if ratio[0] >= TARGET else 'not met'})"
+    ]
 
 
 def _gpu_lines(platform: str) -> list[str]:

@@ -91,6 +91,7 @@ class Block(nn.Module):
     dropout: float
     dtype: Any = jnp.float32
     chunks: tuple[tuple[int, int, int], ...] | None = None  # attention_chunks of the layout
+    dot_general: Any = None  # the projections' matmul (``precision``), None: Flax's own
 
     @nn.compact
     def __call__(self, x, mask, train: bool):
@@ -101,11 +102,13 @@ class Block(nn.Module):
             deterministic=not train,
             dtype=self.dtype,
             attention_fn=functools.partial(blockwise_attention, chunks=self.chunks),
+            qkv_dot_general=self.dot_general,
+            out_dot_general=self.dot_general,
         )(y, y, mask=mask)
         x = x + y.astype(jnp.float32)
         y = nn.LayerNorm()(x).astype(self.dtype)
-        y = nn.Dense(self.width * self.mlp_ratio, dtype=self.dtype)(y)
+        y = nn.Dense(self.width * self.mlp_ratio, dtype=self.dtype, dot_general=self.dot_general)(y)
         y = nn.gelu(y)
         y = nn.Dropout(self.dropout, deterministic=not train)(y)
-        y = nn.Dense(self.width, dtype=self.dtype)(y)
+        y = nn.Dense(self.width, dtype=self.dtype, dot_general=self.dot_general)(y)
         return x + y.astype(jnp.float32)

@@ -22,8 +22,9 @@ class ModelConfig:
     "early" (Octo's released models: each camera's goal image stacked channel-wise onto its
     observation images before the stem, no goal tokens) or "late" (the goal images get their own
     task tokens); remat: recompute each transformer block in the backward pass (less memory);
-    compute_dtype: "float32", "bfloat16" (matmuls in bf16, float32 parameters and accumulation)
-    or "auto" (bfloat16 on GPU/TPU, float32 on the CPU)."""
+    compute_dtype: "float32", "bfloat16" (matmuls from bfloat16 operands with float32
+    parameters and accumulation; on the CPU only the matmuls, see ``precision``) or "auto"
+    (bfloat16 on GPU/TPU, float32 on the CPU)."""
 
     name: str
     layers: int

@@ -17,8 +17,9 @@
 Every token group has its own learned position embedding. Images come in as uint8 (scaled to
 [-1, 1] here, on the accelerator) or as floats already in [-1, 1]. Attention (``attention.py``) runs per
 query block over only the keys the rules let it see, through ``jax.nn.dot_product_attention`` (fused
-kernels where the backend has them; explicit einsums on CPU); matmuls run in
-bfloat16 with float32 parameters and accumulation on accelerators (``compute_dtype``).
+kernels where the backend has them; explicit einsums on CPU). The conv stem is ``stem.py``;
+what the matmuls multiply in (float32, or bfloat16 with float32 accumulation) is
+``precision.py``.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from octo_train import precision
 from octo_train.attention import (
     OBS,
     READOUT,
@@ -42,6 +44,7 @@ from octo_train.attention import (
 )
 from octo_train.config import ModelConfig
 from octo_train.diffusion import DiffusionHead
+from octo_train.stem import ConvStem, scale_image
 from oxe_pipeline.core import schema
 
 
@@ -124,39 +127,6 @@ def _sincos_init(grid: tuple[int, int], window: int | None = None):
     return init
 
 
-class ConvStem(nn.Module):
-    """Image [B, H, W, 3] -> patch tokens [B, (H/s)(W/s), width]: stride-2 3x3 convs with group
-    norm and ReLU (s = 2^len(channels)), then a linear projection to the model width."""
-
-    channels: tuple[int, ...]
-    width: int
-    dtype: Any = jnp.float32
-
-    @nn.compact
-    def __call__(self, img: jnp.ndarray) -> jnp.ndarray:
-        x = scale_image(img)
-        for c in self.channels:
-            x = nn.Conv(c, (3, 3), strides=(2, 2), padding="SAME", dtype=self.dtype)(x)
-            x = nn.GroupNorm(num_groups=min(8, c))(x)
-            x = nn.relu(x)
-        x = nn.Dense(self.width, dtype=self.dtype)(x)
-        return x.reshape(x.shape[0], -1, self.width).astype(jnp.float32)
-
-
-def scale_image(img: jnp.ndarray) -> jnp.ndarray:
-    """uint8 pixels -> float32 in [-1, 1]; floats (already in [-1, 1]) pass as float32."""
-    x = img.astype(jnp.float32)
-    return x / 127.5 - 1.0 if img.dtype == jnp.uint8 else x
-
-
-def compute_dtype(cfg: ModelConfig):
-    """The matmul dtype of ``cfg``: bfloat16 on GPU/TPU for "auto", else as configured."""
-    name = cfg.compute_dtype
-    if name == "auto":
-        name = "float32" if jax.default_backend() == "cpu" else "bfloat16"
-    return jnp.bfloat16 if name == "bfloat16" else jnp.float32
-
-
 class Octo(nn.Module):
     """The whole policy. ``__call__(batch, noisy_actions, steps)`` predicts the diffusion noise;
     ``embed(batch)`` gives the readout embeddings [B, W, D]."""
@@ -166,12 +136,13 @@ class Octo(nn.Module):
 
     def setup(self):
         cfg, spec = self.cfg, self.spec
-        d, dtype = cfg.width, compute_dtype(cfg)
+        d = cfg.width
+        dtype, dot = precision.resolve(cfg.compute_dtype)
         self.early = cfg.goal_fusion == "early"
         self.layout = token_layout(spec, cfg)
         self.mask_rules = structural_mask(self.layout)  # the block rules, built once per trace
         self.language_proj = nn.Dense(d * cfg.language_tokens, name="language_tokenizer")
-        stem = lambda name: ConvStem(cfg.stem_channels, d, dtype, name=name)  # noqa: E731
+        stem = lambda name: ConvStem(cfg.stem_channels, d, dtype, dot, name=name)  # noqa: E731
         self.obs_stems = {role: stem(f"obs_{role}_tokenizer") for role, _ in spec.cameras}
         if not self.early:
             self.goal_stems = {role: stem(f"goal_{role}_tokenizer") for role, _ in spec.cameras}
@@ -189,6 +160,7 @@ class Octo(nn.Module):
                 cfg.dropout,
                 dtype,
                 chunks,
+                dot,
                 name=f"transformer_block_{i}",
             )
             for i in range(cfg.layers)
