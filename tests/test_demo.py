@@ -47,14 +47,14 @@ def test_short_demo_end_to_end(tmp_path):
         "wrist_size": [16, 16],
         "batch_size": 4,
         "steps": 3,
-        "runs": 6,
+        "runs": 5,
     }
     s = results["summary"]
     # the numbers in the report are the run's own
     assert f"{s['mean_action']['action_mse']['mean']:.3f}" in report
     assert (
         len(s["curated"]["action_mse"]["values"]) == 2
-        and len(s["unaligned"]["gripper_accuracy"]["values"]) == 2
+        and len(s["unaligned"]["gripper_accuracy"]["values"]) == 1
     )
     for name in ("bridge_dataset", "fractal20220817_data", "taco_play"):
         assert os.path.exists(out / "std" / name) and os.path.exists(out / "std_unaligned" / name)

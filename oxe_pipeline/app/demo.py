@@ -12,7 +12,7 @@
 5. build the weighted mixture's manifests; picture some samples; learn the QA-filtered
    mixture's weights (`oxe mix learn`, the smallest model);
 6. train an Octo policy on the CPU (octo-tiny when its steps fit the budget, else octo-mini) on
-   the curated (size-balanced), unaligned and learned mixtures, two seeds each;
+   the curated (size-balanced) and learned mixtures, two seeds each, and the unaligned one;
 7. evaluate on held-out episodes of the good datasets against a mean-action baseline; write
    DIR/report.md.
 

@@ -161,7 +161,7 @@ def _what_ran(r: dict[str, Any]) -> list[str]:
             else "- The real Bridge sample was not found (../shared absent), so it was skipped."
         ),
         f"- Model: **{c['model']}**, primary camera {c['image_size'][0]}x{c['image_size'][1]}, wrist {c['wrist_size'][0]}x{c['wrist_size'][1]}, "
-        f"batch {c['batch_size']}, **{c['steps']} steps per run**, {c['runs']} runs (curated, unaligned and learned mixtures, two seeds each). "
+        f"batch {c['batch_size']}, **{c['steps']} steps per run**, {c['runs']} runs (curated and learned mixtures with two seeds each, unaligned with the first). "
         f"The demo chose these to fit its time budget on this CPU ({c['why']}).",
         "",
     ]
@@ -222,7 +222,7 @@ def _evaluation_section(s: dict[str, Any]) -> list[str]:
         "",
         "Action error: mean squared error of the first predicted action's translation and rotation, each dimension divided by the "
         "dataset's standard deviation. Gripper accuracy: the predicted gripper agrees with the recorded one on open (> 0.5) or closed. "
-        "Mean +- half the spread across the two seeds.",
+        "Mean +- half the spread across the seeds (the unaligned mixture: one seed).",
         "",
         "| policy | action error | gripper accuracy |",
         "|---|---|---|",

@@ -29,15 +29,25 @@ STEPS_NEEDED = {"octo-tiny": 1200, "octo-mini": 1000, "dummy": 1000}
 DIFFUSION_SAMPLES = 16
 METRICS = ("action_mse", "gripper_accuracy")
 KINDS = ("curated", "unaligned", "learned")  # size-balanced; gripper alignment off; Re-Mix + QA
+# trained with every seed; the unaligned comparison (a gripper-accuracy gap far larger than the
+# seeds' spread) runs with the first seed only, so that the others get more steps each
+EVERY_SEED = ("curated", "learned")
+
+
+def planned_runs(seeds) -> list[tuple[str, int]]:
+    """The (mixture kind, seed) runs in training order: curated and learned for every seed, the
+    unaligned mixture for the first one."""
+    return [(k, s) for s in seeds for k in KINDS if k in EVERY_SEED or s == seeds[0]]
 
 
 def train_policies(run: DemoRun) -> None:
     """6/7: choose the model and steps, then train each (mixture, seed) run; plot the losses."""
     seeds = run.seeds
     say(
-        f"6/7 train on the CPU: curated, unaligned and learned mixtures, seeds {', '.join(map(str, seeds))}"
+        f"6/7 train on the CPU: curated and learned mixtures, seeds {', '.join(map(str, seeds))}; "
+        f"unaligned, seed {seeds[0]}"
     )
-    run.runs = [(kind, seed) for seed in seeds for kind in KINDS]
+    run.runs = planned_runs(seeds)
     overrides = {"diffusion_samples": DIFFUSION_SAMPLES}
     model, steps = _choose(run, overrides)
     for kind, seed in run.runs:
