@@ -5,6 +5,7 @@ main job working. The full demo (`make demo`) picks octo-tiny or octo-mini to fi
 import json
 import os
 
+import pytest
 from oxe_cli import oxe
 
 
@@ -67,3 +68,20 @@ def test_short_demo_end_to_end(tmp_path):
     v = s["learned_verdict"]
     assert "## Curation that learns" in report and f"{v['mean_error']['gap']:+.3f}" in report
     assert (out / "learned_mixture.toml").exists() and (out / "learned_mixture.json").exists()
+
+
+def _scores(mean: float, worst: float) -> dict:
+    return {"action_mse": mean, "datasets": {"a": {"action_mse": worst}, "b": {"action_mse": mean}}}
+
+
+def test_learned_verdict_tells_a_gap_beyond_the_spread_from_ranges_apart():
+    from oxe_pipeline.app.demo_train import learned_verdict
+
+    balanced = [_scores(0.60, 0.70), _scores(0.50, 0.60)]  # spread 0.10 in both
+    clear = learned_verdict([_scores(0.35, 0.45), _scores(0.36, 0.46)], balanced)
+    assert clear["better"] and clear["apart"]
+    close = learned_verdict([_scores(0.45, 0.55), _scores(0.47, 0.57)], balanced)  # gap 0.09
+    assert close["apart"] and not close["better"]
+    assert close["mean_error"]["gap"] == pytest.approx(0.09)
+    mixed = learned_verdict([_scores(0.40, 0.50), _scores(0.55, 0.65)], balanced)
+    assert not mixed["apart"] and not mixed["better"]

@@ -344,9 +344,12 @@ def _learned_vs_balanced(v: dict[str, Any]) -> list[str]:
             f"{x['balanced']['mean']:.3f} ({x['balanced']['spread']:.3f}) | {x['gap']:+.3f} |"
         )
     verdict = "yes" if v["better"] else "no"
+    apart = "yes" if v.get("apart") else "no"
     return lines + [
         "",
         f"Verdict: the learned mixture is better in the mean and for the worst dataset, by more than the spread across seeds: **{verdict}**.",
+        "",
+        f"Every learned seed below every balanced seed, in the mean and for the worst dataset (the seeds' ranges apart): **{apart}**.",
         "",
     ]
 

@@ -199,7 +199,9 @@ def summarize(scores: dict[str, list], baseline: dict) -> dict[str, Any]:
 def learned_verdict(learned: list[dict], balanced: list[dict]) -> dict[str, Any]:
     """The learned (QA-filtered) mixture against the size-balanced one, per seed's scores on the
     good datasets: the mean action error and the worst dataset's, each with the seeds' spread;
-    "better" only when the gap exceeds the larger spread."""
+    "better" only when the gap exceeds the larger spread (the strict reading of "by more than
+    the spread across seeds"), "apart" when every learned seed is below every balanced one
+    (the seeds' ranges do not overlap: the gap exceeds the mean of the two spreads)."""
 
     def stat(runs: list[dict], worst: bool) -> dict[str, float]:
         values = [
@@ -217,8 +219,10 @@ def learned_verdict(learned: list[dict], balanced: list[dict]) -> dict[str, Any]
             "balanced": b,
             "gap": gap,
             "better": gap > max(a["spread"], b["spread"]),
+            "apart": max(a["values"]) < min(b["values"]),
         }
-    out["better"] = out["mean_error"]["better"] and out["worst_dataset_error"]["better"]
+    for verdict in ("better", "apart"):
+        out[verdict] = out["mean_error"][verdict] and out["worst_dataset_error"][verdict]
     return out
 
 
