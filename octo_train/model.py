@@ -15,11 +15,11 @@
     action head      diffusion on the readout embedding (``diffusion.py``)
 
 Every token group has its own learned position embedding. Images come in as uint8 (scaled to
-[-1, 1] here, on the accelerator) or as floats already in [-1, 1]. Attention (``attention.py``) runs per
-query block over only the keys the rules let it see, through ``jax.nn.dot_product_attention`` (fused
-kernels where the backend has them; explicit einsums on CPU). The conv stem is ``stem.py``;
-what the matmuls multiply in (float32, or bfloat16 with float32 accumulation) is
-``precision.py``.
+[-1, 1] here, on the accelerator) or as floats already in [-1, 1]. Attention (``attention.py``)
+runs per query block over only the keys the rules let it see, through
+``jax.nn.dot_product_attention`` (fused kernels where the backend has them; explicit einsums on
+CPU). The conv stem is ``stem.py``; what the matmuls multiply in (float32, or bfloat16 with
+float32 accumulation) is ``precision.py``.
 """
 
 from __future__ import annotations

@@ -7,12 +7,11 @@ Dataflow, Flink, Spark): Create, Reshuffle and ParDo:
 ``Create(pieces) -> Reshuffle -> ParDo(convert a piece)``. Its elements are pieces of units
 (``convert.pieces``): with several workers and few units a unit is split into pieces of about
 PIECE_EPISODES episodes, so that a few units still spread evenly, and its shard is assembled
-from their parts by the worker of the piece that finished last; otherwise a piece is a whole
-unit. The pipeline has Create, Reshuffle and ParDo only: a GroupByKey to gather a unit's
-pieces cost the DaskRunner a shuffle of more tasks than the conversion's own. Each unit's statistics are saved by its
-worker and merged per split, in the plan's shard order, by the launching process once the
-pipeline is done (rather than by a CombineFn), so that the merge order, and with it every byte
-of the statistics, does not depend on the runner."""
+from their parts by the worker of the piece that finished last (no GroupByKey: its shuffle cost
+the DaskRunner more tasks than the conversion's own); otherwise a piece is a whole unit. Each
+unit's statistics are saved by its worker and merged per split, in the plan's shard order, by
+the launching process once the pipeline is done (rather than by a CombineFn), so that the merge
+order, and with it every byte of the statistics, does not depend on the runner."""
 
 from __future__ import annotations
 

@@ -125,11 +125,10 @@ def _claim(dataset: str, unit: WorkUnit, staging_dir: str) -> bool:
 def release_claims(dataset: str, pieces: Sequence[WorkPiece], staging_dir: str) -> None:
     """Remove the assembly claims a killed run left, before a run starts (the output lock makes
     this run the only writer)."""
-    for piece in pieces:
-        if piece.index == 0 and piece.count > 1:
-            path = _claim_path(dataset, piece.unit, staging_dir)
-            if files.exists(path):
-                files.remove(path)
+    for unit, _ in _split_units(pieces):
+        path = _claim_path(dataset, unit, staging_dir)
+        if files.exists(path):
+            files.remove(path)
 
 
 def assemble_remaining(
@@ -137,10 +136,13 @@ def assemble_remaining(
 ) -> None:
     """Assemble every unit of several pieces whose shard no worker assembled (after the pipeline,
     in the launching process)."""
-    for piece in pieces:
-        if piece.index == 0 and piece.count > 1:
-            siblings = unit_pieces(piece.unit, piece.count)
-            assemble_unit(dataset, siblings, staging_dir, fingerprint)
+    for unit, count in _split_units(pieces):
+        assemble_unit(dataset, unit_pieces(unit, count), staging_dir, fingerprint)
+
+
+def _split_units(pieces: Sequence[WorkPiece]) -> list[tuple[WorkUnit, int]]:
+    """(unit, its number of pieces) of every unit the plan split into several."""
+    return [(p.unit, p.count) for p in pieces if p.index == 0 and p.count > 1]
 
 
 def assemble_unit(
