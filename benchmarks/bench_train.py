@@ -6,9 +6,16 @@ octo-small at batch 64 and 256 in bfloat16, with its model FLOPs utilization."""
 
 from __future__ import annotations
 
+import json
+import os
+import resource
+import subprocess
+import sys
 import time
 
 import numpy as np
+
+from oxe_pipeline.core import host_memory
 
 # dense peak FLOP/s by device kind: bfloat16 (and TF32, JAX's float32 matmul precision there)
 PEAK_FLOPS = {
@@ -57,7 +64,7 @@ class _Subject:
         self.data = _inputs(spec, batch, np.random.default_rng(0))
         self.noisy = jnp.zeros((batch, spec.window, spec.horizon * spec.action_dim))
         self.k = jnp.zeros((batch, spec.window), jnp.int32)
-        self.step_no, self.steps, self.forwards = 0, [], []
+        self.step_no, self.steps, self.forwards, self.faults = 0, [], [], []
         self.compile_s = self._time(self._step)
         self._time(self._forward)
         self.params_count = count_params(self.params)
@@ -82,7 +89,9 @@ class _Subject:
         return self.learner.forward(self.params, self.data[0], self.noisy, self.k)
 
     def time_once(self) -> None:
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         self.steps.append(self._time(self._step))
+        self.faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
         self.forwards.append(self._time(self._forward))
 
     def result(self) -> dict:
@@ -98,6 +107,8 @@ class _Subject:
             "flops_per_step": self._flops(),
             "device": self.device.device_kind,
             "platform": self.device.platform,
+            "allocator": host_memory.current_allocator(),
+            "minor_faults_per_step": float(np.median(self.faults)),
         }
 
     def _flops(self) -> float | None:
@@ -135,13 +146,30 @@ def measure(size: str, batch: int = 8, repeats: int = 5, **overrides) -> dict:
     return measure_interleaved([overrides], size, batch, repeats)[0]
 
 
+def measure_in_child(variants: list[dict], allocator: str, repeats: int) -> list[dict]:
+    """``measure_interleaved`` in a fresh process whose host allocator is ``allocator``
+    (``OXE_ALLOCATOR``: an allocator is chosen when a process starts)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("OXE_ALLOCATOR")}
+    env["OXE_ALLOCATOR"] = allocator
+    out = subprocess.run(
+        [sys.executable, "-m", "benchmarks.bench_train", json.dumps(variants), str(repeats)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=1800,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def run() -> list[str]:
-    early, late, mixed = measure_interleaved(
-        [{}, {"goal_fusion": "late"}, {"compute_dtype": "bfloat16"}], repeats=7
+    early, late, mixed = measure_in_child(
+        [{}, {"goal_fusion": "late"}, {"compute_dtype": "bfloat16"}], "auto", repeats=7
     )
     lines = [
         f"octo-tiny ({early['params'] / 1e6:.1f}M parameters) on {early['platform']} "
-        f"({early['device']}), batch 8, primary 256 + wrist 128, window 2, chunk 4, random inputs:"
+        f"({early['device']}), batch 8, primary 256 + wrist 128, window 2, chunk 4, random "
+        f"inputs; host allocator {early['allocator']}:"
     ]
     for r, what in ((early, "float32"), (late, "float32"), (mixed, "bfloat16 matmuls")):
         lines.append(
@@ -156,6 +184,7 @@ def run() -> list[str]:
         f"forward {mixed['forward_samples_per_s'] / early['forward_samples_per_s']:.2f}x"
     )
     if early["platform"] == "cpu":
+        lines += _allocator_lines(early, mixed)
         lines += _against_octo(early, "float32 (exact; the CPU default)")
         lines += _against_octo(
             mixed, "bfloat16 matmuls, float32 accumulation (compute_dtype=bfloat16)"
@@ -168,6 +197,24 @@ def run() -> list[str]:
         )
     lines.append(f"  (first step, compiling: {early['compile_s']:.0f} s)")
     lines += _gpu_lines(early["platform"])
+    return lines
+
+
+def _allocator_lines(early: dict, mixed: dict) -> list[str]:
+    """The same two CPU variants under the system malloc, measured next (a fresh process)."""
+    if early["allocator"] == "system":
+        return []
+    sys_early, sys_mixed = measure_in_child([{}, {"compute_dtype": "bfloat16"}], "system", 5)
+    lines = []
+    for fast, slow, what in ((early, sys_early, "float32"), (mixed, sys_mixed, "bfloat16")):
+        lines.append(
+            f"  {what} under the system malloc: {slow['step_s']:.2f} s/step, "
+            f"{slow['minor_faults_per_step']:.0f} page faults a step (against "
+            f"{fast['minor_faults_per_step']:.0f}): {early['allocator']} "
+            f"{slow['step_s'] / fast['step_s']:.2f}x as fast (core.host_memory)"
+        )
+    # Octo's figure was taken under the system malloc, which would slow or speed it alike
+    lines += _against_octo(sys_mixed, "bfloat16 matmuls under the system malloc (as Octo's figure)")
     return lines
 
 
@@ -201,3 +248,8 @@ def _gpu_lines(platform: str) -> list[str]:
             f"samples/s, MFU {mfu:.1%} (of {(peak or float('nan')) / 1e12:.0f} TFLOP/s bf16 peak)"
         )
     return lines
+
+
+if __name__ == "__main__":  # measure_in_child's process: variants (JSON) and repeats
+    host_memory.reexec_with_fast_allocator()
+    print(json.dumps(measure_interleaved(json.loads(sys.argv[1]), repeats=int(sys.argv[2]))))

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from oxe_pipeline.core import host_memory
+
 AXIS = "data"
 FSDP_MIN_SIZE = 2**16  # arrays smaller than this stay replicated under shard_params
 
@@ -193,6 +195,7 @@ def batch_layout(global_batch: int, topo: Topology, accumulate: int = 1) -> dict
         "per_device_batch": global_batch // topo.devices,
         "accumulate": max(1, accumulate),
         "micro_batch_per_device": global_batch // per_micro,
+        "host_allocator": host_memory.current_allocator(),  # what XLA's CPU buffers come from
     }
 
 
@@ -208,6 +211,11 @@ def describe(layout: dict[str, Any]) -> str:
         f"process(es) (this one: {layout['process_index']}, {layout['local_devices']} local); "
         f"global batch {layout['global_batch']}, {layout['per_process_batch']} per process, "
         f"{layout['per_device_batch']} per device{acc}"
+        + (
+            f"; host allocator: {layout.get('host_allocator', 'system')}"
+            if layout["platform"] == "cpu"
+            else ""
+        )
     )
 
 

@@ -9,6 +9,7 @@ import sys
 import click
 
 from oxe_pipeline.app import cli_data, cli_mix, cli_qa, cli_train
+from oxe_pipeline.core import host_memory
 from oxe_pipeline.core.errors import OxeError
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
@@ -60,5 +61,22 @@ for command in (
     main.add_command(command)
 
 
-if __name__ == "__main__":
+# verbs that run JAX: restarted once under an allocator that does not page-fault XLA's buffers
+JAX_VERBS = (("train",), ("demo",), ("mix", "learn"))
+
+
+def entry() -> None:
+    """The ``oxe`` console script: ``main``, after restarting a JAX verb under the fast host
+    allocator (``core.host_memory``; ``OXE_ALLOCATOR=system`` keeps the system one)."""
+    words = tuple(a for a in sys.argv[1:3] if not a.startswith("-"))
+    if any(words[: len(v)] == v for v in JAX_VERBS):
+        try:
+            host_memory.reexec_with_fast_allocator()
+        except ValueError as exc:
+            click.secho(f"error: {exc}", fg="red", err=True)
+            sys.exit(2)
     main()
+
+
+if __name__ == "__main__":
+    entry()
