@@ -1,8 +1,10 @@
 """Training speed: train-step samples/s of octo-tiny at batch 8 (primary 256, wrist 128, window
 2, chunk 4, random inputs) with early goal fusion, against late fusion and against bfloat16
 matmuls (float32 accumulation) measured in the same run, and next to Octo's own figure on this
-machine class; forward-only likewise. On a GPU, also
-octo-small at batch 64 and 256 in bfloat16, with its model FLOPs utilization."""
+machine class; forward-only likewise. The variants run in a child process under the host
+allocator ``oxe train`` uses (``core.host_memory``), then float32 and bfloat16 again under the
+system malloc, with page faults per step. On a GPU, also octo-small at batch 64 and 256 in
+bfloat16, with its model FLOPs utilization."""
 
 from __future__ import annotations
 

@@ -27,8 +27,14 @@ def test_short_demo_end_to_end(tmp_path):
         "4",
         "--image-size",
         "32",
+        "--seeds",
+        "3,5",
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    runs = sorted(os.listdir(out / "runs"))
+    assert runs == ["curated_seed3", "curated_seed5", "learned_seed3", "learned_seed5"] + [
+        "unaligned_seed3"
+    ]
     report = (out / "report.md").read_text()
     results = json.loads((out / "results.json").read_text())
     for plot in (
@@ -68,6 +74,12 @@ def test_short_demo_end_to_end(tmp_path):
     v = s["learned_verdict"]
     assert "## Curation that learns" in report and f"{v['mean_error']['gap']:+.3f}" in report
     assert (out / "learned_mixture.toml").exists() and (out / "learned_mixture.json").exists()
+
+
+@pytest.mark.parametrize("seeds", ["1", "0,0", "0,x"])
+def test_the_demo_refuses_seeds_it_cannot_judge_a_spread_by(seeds, tmp_path):
+    proc = oxe("demo", "--out", str(tmp_path), "--seeds", seeds)
+    assert proc.returncode == 2 and "--seeds" in proc.stderr and repr(seeds) in proc.stderr
 
 
 def _scores(mean: float, worst: float) -> dict:

@@ -136,7 +136,15 @@ _PARALLEL_KEYS = ("coordinator", "num_processes", "process_id", "shard_params", 
     help="Primary camera size (wrist: half).",
 )
 @click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
-def demo(out_dir, minutes, model, steps, episodes, eval_episodes, image_size, batch_size):
+@click.option(
+    "--seeds",
+    default="0,1",
+    show_default=True,
+    callback=lambda ctx, param, value: _seed_list(value),
+    help="Comma-separated training seeds of the curated and learned runs (at least 2: the "
+    "comparisons are judged against their spread); the unaligned run uses the first.",
+)
+def demo(out_dir, minutes, model, steps, episodes, eval_episodes, image_size, batch_size, seeds):
     """The main job end to end on a built-in default: generate, convert, inspect, mix, train, evaluate, report."""
     from oxe_pipeline.app.demo import run_demo  # lazily: the demo trains, so it loads JAX and Flax
 
@@ -149,4 +157,18 @@ def demo(out_dir, minutes, model, steps, episodes, eval_episodes, image_size, ba
         eval_episodes=eval_episodes,
         image_size=image_size,
         batch_size=batch_size,
+        seeds=seeds,
     )
+
+
+def _seed_list(value: str) -> tuple[int, ...]:
+    """ "0,1" -> (0, 1); fewer than two, repeats or non-integers are a usage error."""
+    try:
+        seeds = tuple(int(v) for v in value.split(","))
+    except ValueError:
+        raise click.BadParameter(
+            f"{value!r}: give integers separated by commas, e.g. 0,1"
+        ) from None
+    if len(seeds) < 2 or len(set(seeds)) != len(seeds):
+        raise click.BadParameter(f"{value!r}: give at least two different seeds")
+    return seeds

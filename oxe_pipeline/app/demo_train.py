@@ -27,6 +27,7 @@ from oxe_pipeline.stream.manifest import load_manifest
 # draws per sample: octo-mini ~90% gripper accuracy after 1000 steps, octo-tiny ~97% after 1200).
 STEPS_NEEDED = {"octo-tiny": 1200, "octo-mini": 1000, "dummy": 1000}
 DIFFUSION_SAMPLES = 16
+PROBE_STEPS = 9  # timed steps of the probe (the median: one slow spell does not set the plan)
 METRICS = ("action_mse", "gripper_accuracy")
 KINDS = ("curated", "unaligned", "learned")  # size-balanced; gripper alignment off; Re-Mix + QA
 # trained with every seed; the unaligned comparison (a gripper-accuracy gap far larger than the
@@ -153,7 +154,7 @@ def choose_model(
             f"{name} takes {per_step:.2f} s per step here, so {fit} steps per run fit and it needs about {need}"
         )
         if fit >= need or name == candidates[-1]:
-            chosen = steps or max(20, min(fit, need + need // 4))
+            chosen = steps or max(20, min(fit, 2 * need))  # more steps, firmer comparisons
             return name, chosen, "; ".join(notes) + f": {name}, {chosen} steps"
     raise AssertionError("unreachable")
 
@@ -176,11 +177,13 @@ def time_a_step(
         batches = [prepare(next(s), spec, enc) for _ in range(4)]
     params, opt, met = learner.train_step(params, opt, 0, *batches[0])
     jax.block_until_ready(met)
-    t0 = time.perf_counter()
-    for i, b in enumerate(batches[1:]):
-        params, opt, met = learner.train_step(params, opt, i + 1, *b)
-    jax.block_until_ready(met)
-    return (time.perf_counter() - t0) / 3 * 1.1  # + the stream and logging
+    times = []
+    for i in range(PROBE_STEPS):
+        t0 = time.perf_counter()
+        params, opt, met = learner.train_step(params, opt, i + 1, *batches[1 + i % 3])
+        jax.block_until_ready(met)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)) * 1.1  # + the stream and logging
 
 
 def summarize(scores: dict[str, list], baseline: dict) -> dict[str, Any]:
