@@ -24,6 +24,7 @@ def _clean_env() -> dict[str, str]:
 def test_tcmalloc_is_preloaded_when_found_and_an_existing_preload_is_kept():
     assert allocator_env({}, lambda: "libtc.so.4") == {
         "LD_PRELOAD": "libtc.so.4",
+        "TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD": str(1 << 40),  # no report per 1 GiB buffer
         "OXE_ALLOCATOR_APPLIED": "tcmalloc",
     }
     assert allocator_env({"LD_PRELOAD": "libother.so"}, lambda: "libtc.so.4")["LD_PRELOAD"] == (

@@ -32,6 +32,7 @@ APPLIED = "OXE_ALLOCATOR_APPLIED"  # what the restarted process runs with
 CHOICES = ("auto", "tcmalloc", "glibc-hugetlb", "system")
 TCMALLOC_NAMES = ("tcmalloc_minimal", "tcmalloc")
 HUGETLB_TUNABLE = "glibc.malloc.hugetlb=1"
+QUIET = "TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD"
 
 
 def find_tcmalloc() -> str | None:
@@ -65,7 +66,12 @@ def allocator_env(
         preload = environ.get("LD_PRELOAD", "")
         if "tcmalloc" in preload:
             return {APPLIED: "tcmalloc"}
-        return {"LD_PRELOAD": f"{lib}:{preload}" if preload else lib, APPLIED: "tcmalloc"}
+        return {
+            "LD_PRELOAD": f"{lib}:{preload}" if preload else lib,
+            # tcmalloc reports every allocation over 1 GiB on stderr unless told otherwise
+            QUIET: environ.get(QUIET, str(1 << 40)),
+            APPLIED: "tcmalloc",
+        }
     tunables = environ.get("GLIBC_TUNABLES", "")
     if "glibc.malloc.hugetlb" in tunables:
         return {APPLIED: "glibc-hugetlb"}
