@@ -27,7 +27,12 @@ BAD_DATASET = "jaco_play"
 BAD_SIZE = 3.0  # episodes, against each good dataset's
 PLANTED = {"duplicate": 0.15, "idle": 0.15}  # shares of its episodes; the rest random actions
 QA_FILTERS = ["duplicate", "idle"]
-LEARN_STEPS = (300, 150)  # reference, proxy (the smallest model, batch 16)
+# reference and proxy steps of octo-mini, the smallest real size, at batch 16. Measured on the
+# demo's mixture: dummy 300 + 150 steps gave the bad dataset 16% but starved a good one
+# (fractal 5.8%: a reference that weak cannot tell hard-but-learnable data from noise);
+# dummy 1000 + 500 gave the bad one 24%; octo-mini 300 + 150 bad 16%, fractal 10%; octo-mini
+# 800 + 400 (about 75 s of training) bad 9%, the good ones 27-32% each.
+LEARN_MODEL, LEARN_STEPS = "octo-mini", (800, 400)
 
 
 def generate_bad(run: DemoRun) -> None:
@@ -98,7 +103,7 @@ def learn(run: DemoRun, stream: dict[str, Any]) -> None:
         )
     ref_steps, proxy_steps = LEARN_STEPS if run.steps is None else (run.steps, run.steps)
     cfg = RemixConfig(
-        model="dummy",
+        model="dummy" if run.model == "dummy" else LEARN_MODEL,  # dummy: the short test demo
         reference_steps=ref_steps,
         proxy_steps=proxy_steps,
         batch_size=run.batch_size,

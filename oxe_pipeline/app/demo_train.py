@@ -28,6 +28,8 @@ from oxe_pipeline.stream.manifest import load_manifest
 STEPS_NEEDED = {"octo-tiny": 1200, "octo-mini": 1000, "dummy": 1000}
 DIFFUSION_SAMPLES = 16
 PROBE_STEPS = 9  # timed steps of the probe (the median: one slow spell does not set the plan)
+# a real run's step over the probe's (the stream, logging, validation): measured 1.1-1.33
+PROBE_OVERHEAD = 1.2
 METRICS = ("action_mse", "gripper_accuracy")
 KINDS = ("curated", "unaligned", "learned")  # size-balanced; gripper alignment off; Re-Mix + QA
 # trained with every seed; the unaligned comparison (a gripper-accuracy gap far larger than the
@@ -75,9 +77,8 @@ def train_policies(run: DemoRun) -> None:
 
 def _choose(run: DemoRun, overrides: dict) -> tuple[str, int]:
     """The model and steps per run, recorded in results["choice"] and printed."""
-    reserve = 90 + 30 * len(
-        run.runs
-    )  # evaluation, the report and a margin (measured: 15.0 min at 60 + 25)
+    # evaluation and the report (measured: 51-55 s after 5 runs) and a margin
+    reserve = 60 + 20 * len(run.runs)
     model, steps, why = choose_model(
         run.model,
         run.steps,
@@ -183,7 +184,7 @@ def time_a_step(
         params, opt, met = learner.train_step(params, opt, i + 1, *batches[1 + i % 3])
         jax.block_until_ready(met)
         times.append(time.perf_counter() - t0)
-    return float(np.median(times)) * 1.1  # + the stream and logging
+    return float(np.median(times)) * PROBE_OVERHEAD
 
 
 def summarize(scores: dict[str, list], baseline: dict) -> dict[str, Any]:
