@@ -31,7 +31,7 @@ QA_FILTERS = ["duplicate", "idle"]
 # demo's mixture: dummy 300 + 150 steps gave the bad dataset 16% but starved a good one
 # (fractal 5.8%: a reference that weak cannot tell hard-but-learnable data from noise);
 # dummy 1000 + 500 gave the bad one 24%; octo-mini 300 + 150 bad 16%, fractal 10%; octo-mini
-# 800 + 400 (about 75 s of training) bad 9%, the good ones 27-32% each.
+# 800 + 400 (about 90 s of training) bad 9%, the good ones 27-32% each.
 LEARN_MODEL, LEARN_STEPS = "octo-mini", (800, 400)
 
 
