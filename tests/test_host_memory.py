@@ -36,12 +36,16 @@ def test_tcmalloc_is_preloaded_when_found_and_an_existing_preload_is_kept():
 
 
 def test_without_tcmalloc_the_huge_page_tunable_is_added_to_the_others():
-    assert allocator_env({}, lambda: None) == {
+    assert allocator_env({}, lambda: None, lambda: "madvise") == {
         "GLIBC_TUNABLES": "glibc.malloc.hugetlb=1",
         "OXE_ALLOCATOR_APPLIED": "glibc-hugetlb",
     }
-    env = allocator_env({"GLIBC_TUNABLES": "glibc.malloc.arena_max=2"}, lambda: None)
+    env = allocator_env(
+        {"GLIBC_TUNABLES": "glibc.malloc.arena_max=2"}, lambda: None, lambda: "always"
+    )
     assert env["GLIBC_TUNABLES"] == "glibc.malloc.arena_max=2:glibc.malloc.hugetlb=1"
+    # with THP off the tunable would do nothing, so nothing is changed (nor claimed)
+    assert allocator_env({}, lambda: None, lambda: "never") == {}
 
 
 def test_huge_pages_can_be_asked_for_even_where_tcmalloc_is_installed():
@@ -96,7 +100,8 @@ def _run(script: str, tmp_path, env: dict[str, str], *args: str) -> str:
 def test_the_restart_keeps_the_command_line_and_loads_the_choice(tmp_path):
     words = _run(_PROBE, tmp_path, _clean_env(), "a", "--b=1").split()
     choice, args, loaded = words[0], " ".join(words[1:-1]), words[-1]
-    want = "tcmalloc" if host_memory.find_tcmalloc() else "glibc-hugetlb"
+    thp_on = host_memory.transparent_huge_pages() != "never"
+    want = "tcmalloc" if host_memory.find_tcmalloc() else "glibc-hugetlb" if thp_on else "system"
     assert choice == want and args == "a --b=1"
     assert loaded == str(want == "tcmalloc")
     assert _run(_PROBE, tmp_path, {**_clean_env(), "OXE_ALLOCATOR": "system"}, "x") == (
@@ -132,15 +137,7 @@ def test_the_fast_allocators_stop_refaulting_xlas_buffers(tmp_path, choice):
     system = float(_run(_FAULTS, tmp_path, {**_clean_env(), "OXE_ALLOCATOR": "system"}, "x"))
     if system < 10_000:
         pytest.skip(f"this machine's malloc does not refault ({system:.0f} faults a call)")
-    if choice == "glibc-hugetlb" and _thp_mode() == "never":
+    if choice == "glibc-hugetlb" and host_memory.transparent_huge_pages() == "never":
         pytest.skip("transparent huge pages are off on this machine")
     fast = float(_run(_FAULTS, tmp_path, {**_clean_env(), "OXE_ALLOCATOR": choice}, "fast"))
     assert fast < system / 10, (fast, system)
-
-
-def _thp_mode() -> str:
-    try:
-        with open("/sys/kernel/mm/transparent_hugepage/enabled") as f:
-            return f.read().split("[")[1].split("]")[0]
-    except (OSError, IndexError):
-        return "never"

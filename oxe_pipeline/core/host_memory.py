@@ -4,7 +4,7 @@ afresh at every training step.
 XLA's CPU backend allocates each step's activations and gradients anew. glibc's malloc serves
 allocations above its mmap threshold (at most 32 MiB) with fresh ``mmap`` regions and unmaps
 them on free, so every step touches its working set as new pages: measured here, octo-tiny at
-batch 8 took ~826,000 minor page faults per train step (about 3 GiB of zero-filled 4 KiB pages),
+batch 8 took 763,000-826,000 minor page faults per train step (about 3 GiB of zero-filled 4 KiB pages),
 0.4-0.5 s of a 2.5 s step (``benchmarks/bench_train``). Two remedies, in order of preference:
 
 - **tcmalloc** (``LD_PRELOAD``, Debian/Ubuntu package ``libtcmalloc-minimal4``), which keeps
@@ -45,15 +45,27 @@ def find_tcmalloc() -> str | None:
     return None
 
 
+def transparent_huge_pages() -> str:
+    """The kernel's THP mode ("always", "madvise" or "never"; "never" where unknown)."""
+    try:
+        with open("/sys/kernel/mm/transparent_hugepage/enabled") as f:
+            return f.read().split("[")[1].split("]")[0]
+    except (OSError, IndexError):
+        return "never"
+
+
 def allocator_env(
-    environ: Mapping[str, str], find: Callable[[], str | None] = find_tcmalloc
+    environ: Mapping[str, str],
+    find: Callable[[], str | None] = find_tcmalloc,
+    thp: Callable[[], str] = transparent_huge_pages,
 ) -> dict[str, str]:
     """The environment variables to change so that a new process allocates without refaulting,
     for the request in ``OXE_ALLOCATOR``: {} once applied, for ``system`` and off Linux; for
     ``auto`` tcmalloc when ``find`` finds it, else glibc's huge pages. tcmalloc is
     ``LD_PRELOAD`` (an existing preload kept), huge pages are added to ``GLIBC_TUNABLES``.
-    ``OXE_ALLOCATOR_APPLIED`` names the choice. Raises ValueError for an unknown request or
-    for ``tcmalloc`` when there is none."""
+    ``OXE_ALLOCATOR_APPLIED`` names the choice; with THP off (``thp``), ``auto`` without
+    tcmalloc changes nothing. Raises ValueError for an unknown request or for ``tcmalloc`` when
+    there is none."""
     request = environ.get(ENV) or "auto"
     if request not in CHOICES:
         raise ValueError(f"{ENV}={request!r}: use one of {', '.join(CHOICES)}")
@@ -72,6 +84,8 @@ def allocator_env(
             QUIET: environ.get(QUIET, str(1 << 40)),
             APPLIED: "tcmalloc",
         }
+    if request == "auto" and thp() == "never":
+        return {}  # the tunable would do nothing
     tunables = environ.get("GLIBC_TUNABLES", "")
     if "glibc.malloc.hugetlb" in tunables:
         return {APPLIED: "glibc-hugetlb"}
