@@ -5,7 +5,8 @@ XLA's CPU backend allocates each step's activations and gradients anew. glibc's 
 allocations above its mmap threshold (at most 32 MiB) with fresh ``mmap`` regions and unmaps
 them on free, so every step touches its working set as new pages: measured here, octo-tiny at
 batch 8 took 763,000-826,000 minor page faults per train step (about 3 GiB of zero-filled
-4 KiB pages), 0.4-0.6 s of the step (``benchmarks/bench_train``). Two remedies, in order of preference:
+4 KiB pages), 0.4-0.6 s of the step (``benchmarks/bench_train``). Two remedies, in order of
+preference:
 
 - **tcmalloc** (``LD_PRELOAD``, Debian/Ubuntu package ``libtcmalloc-minimal4``), which keeps
   freed spans for reuse: ~200 faults a step, the step 1.2-1.3x faster. TensorFlow's and
