@@ -7,6 +7,7 @@ from typing import Any
 
 GOAL_FUSIONS = ("early", "late")
 COMPUTE_DTYPES = ("auto", "float32", "bfloat16")
+LR_SCHEDULES = ("rsqrt", "cosine")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,12 +91,14 @@ def model_config(name: str, **overrides: Any) -> ModelConfig:
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Optimisation (the report's table: AdamW, lr 3e-4, 2000 warmup steps, inverse square-root
-    decay, weight decay 0.1, gradient clip 1.0) and bookkeeping."""
+    decay, weight decay 0.1, gradient clip 1.0) and bookkeeping. lr_schedule: "rsqrt" (the
+    report's) or "cosine" (to 0 at the last step)."""
 
     steps: int = 1000
     batch_size: int = 8
     learning_rate: float = 3e-4
     warmup_steps: int = 2000
+    lr_schedule: str = "rsqrt"
     weight_decay: float = 0.1
     grad_clip: float = 1.0
     eval_every: int = 100
@@ -105,6 +108,10 @@ class TrainConfig:
     log_every: int = 10
     seed: int = 0
     text_encoder: str | None = None  # None: "use", or the pretrained run's when finetuning
+
+    def __post_init__(self):
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule {self.lr_schedule!r}: use one of {LR_SCHEDULES}")
 
     def as_dict(self) -> dict[str, Any]:
         """The settings as a plain dict (run.json's ``train``)."""

@@ -1,7 +1,7 @@
 """The learner: the Octo model, its AdamW optimizer and the jitted train / eval / sampling steps.
 
 AdamW (weight decay 0.1 on kernels only), gradient clipping 1.0, learning rate with linear warmup
-then inverse square-root decay, as the report's table. Each step's randomness is
+then inverse square-root decay, as the report's table (or a cosine decay to 0). Each step's randomness is
 ``fold_in(seed, step)``, so a resumed run takes the same steps as an uninterrupted one.
 
 The steps run over a device mesh (``parallel.py``): batches sharded on their leading axis,
@@ -20,15 +20,27 @@ from octo_train.model import ModelSpec, Octo
 from oxe_pipeline.core import schema
 
 
-def learning_rate(step, peak: float, warmup: int):
-    """Linear warmup to ``peak`` over ``warmup`` steps, then peak * sqrt(warmup / step).
+def learning_rate(step, peak: float, warmup: int, schedule: str = "rsqrt", total: int = 0):
+    """Linear warmup to ``peak`` over ``warmup`` steps, then the decay of ``schedule``:
+    "rsqrt" (the report's) peak * sqrt(warmup / step); "cosine" a half cosine from ``peak`` to 0
+    at step ``total`` (for short runs whose last steps should settle, not keep moving).
 
     step: an int (or int array); returns a float32 scalar (array)."""
     import jax.numpy as jnp
 
     s = jnp.asarray(step, jnp.float32) + 1.0
     w = max(warmup, 1)
+    if schedule == "cosine":
+        done = jnp.clip((s - w) / max(total - w, 1), 0.0, 1.0)
+        return peak * jnp.minimum(s / w, 0.5 * (1.0 + jnp.cos(jnp.pi * done)))
     return peak * jnp.minimum(s / w, jnp.sqrt(w / s))
+
+
+def schedule_of(cfg: TrainConfig):
+    """``step -> learning rate`` of a run's settings (its peak, warmup, schedule and steps)."""
+    return lambda step: learning_rate(
+        step, cfg.learning_rate, cfg.warmup_steps, cfg.lr_schedule, cfg.steps
+    )
 
 
 def _decay_mask(params):
@@ -47,7 +59,7 @@ def make_optimizer(cfg: TrainConfig):
     return optax.chain(
         optax.clip_by_global_norm(cfg.grad_clip),
         optax.adamw(
-            lambda step: learning_rate(step, cfg.learning_rate, cfg.warmup_steps),
+            schedule_of(cfg),
             weight_decay=cfg.weight_decay,
             mask=_decay_mask,
         ),
@@ -227,7 +239,7 @@ def _train_step_fn(learner: Learner):
         metrics = {
             "loss": loss,
             "grad_norm": global_norm(grads),
-            "lr": learning_rate(step, cfg.learning_rate, cfg.warmup_steps),
+            "lr": schedule_of(cfg)(step),
         }
         return params, opt_state, metrics
 

@@ -29,6 +29,13 @@ from oxe_pipeline.app.cli_options import echo_json
 @click.option(
     "--warmup", "warmup_steps", type=click.IntRange(min=0), default=2000, show_default=True
 )
+@click.option(
+    "--lr-schedule",
+    type=click.Choice(["rsqrt", "cosine"]),
+    default="rsqrt",
+    show_default=True,
+    help="Decay after warmup: the report's inverse square root, or a cosine to 0 at --steps.",
+)
 @click.option("--eval-every", type=click.IntRange(min=1), default=100, show_default=True)
 @click.option("--checkpoint-every", type=click.IntRange(min=1), default=100, show_default=True)
 @click.option("--log-every", type=click.IntRange(min=1), default=10, show_default=True)
