@@ -3,10 +3,11 @@ planted, and `oxe mix learn` giving the bad dataset less than its balanced share
 of the learned (QA-filtered) mixture against the size-balanced one is made in demo_train.
 
 The bad dataset is jaco_play in its real raw schema (it stores its actions, so what is planted
-survives conversion), 3x the size of each good dataset so size balancing gives it a large
-share: most episodes' actions are noise nothing in the images explains, some are exact
-duplicates of its clean episodes and some hold still for a stretch (the defects of
-``synth.defects``).
+survives conversion), 5x the size of each good dataset so size balancing gives it most of
+the mixture (57%), as a large low-quality dataset gets under Octo's size-balanced recipe: most
+episodes' actions are noise over the world's whole action range that nothing in the episode
+explains, some are exact duplicates of its clean episodes and some hold still for a stretch
+(the defects of ``synth.defects``).
 """
 
 from __future__ import annotations
@@ -24,14 +25,16 @@ from oxe_pipeline.stream import manifest
 from oxe_pipeline.synth import defects
 
 BAD_DATASET = "jaco_play"
-BAD_SIZE = 3.0  # episodes, against each good dataset's
+BAD_SIZE = 5.0  # episodes, against each good dataset's
 PLANTED = {"duplicate": 0.15, "idle": 0.15}  # shares of its episodes; the rest random actions
 QA_FILTERS = ["duplicate", "idle"]
 # reference and proxy steps of octo-mini, the smallest real size, at batch 16. Measured on the
-# demo's mixture: dummy 300 + 150 steps gave the bad dataset 16% but starved a good one
-# (fractal 5.8%: a reference that weak cannot tell hard-but-learnable data from noise);
-# dummy 1000 + 500 gave the bad one 24%; octo-mini 300 + 150 bad 16%, fractal 10%; octo-mini
-# 800 + 400 (about 90 s of training) bad 9%, the good ones 27-32% each.
+# demo's mixture with the bad dataset 3x a good one and noise over each episode's own range:
+# dummy 300 + 150 steps gave the bad dataset 16% but starved a good one (fractal 5.8%: a
+# reference that weak cannot tell hard-but-learnable data from noise); dummy 1000 + 500 gave
+# the bad one 24%; octo-mini 300 + 150 bad 16%, fractal 10%; octo-mini 800 + 400 (about 90 s
+# of training) bad 9%, the good ones 27-32% each. With the bad dataset 5x and noise over the
+# world's range: bad 8.6% (0.18x its 47% after QA), the good ones 18-37%.
 LEARN_MODEL, LEARN_STEPS = "octo-mini", (800, 400)
 
 

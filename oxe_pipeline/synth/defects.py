@@ -20,8 +20,8 @@ short              the episode cut to 1 or 2 steps                            sh
 outlier_action     one step's dx, dy or dz set to +-1.0 (20x the largest      outlier_action
                    step)
 static_gripper     the gripper stays open the whole episode                   static_gripper
-random_actions     the motion replaced by uniform noise over the episode's    (none: QA cannot
-                   own range, the gripper commands shuffled (images kept)     see it; Re-Mix can)
+random_actions     the motion replaced by uniform noise over the world's      (none: QA cannot
+                   action range, the gripper commands shuffled (images kept)  see it; Re-Mix can)
 =================  =========================================================  ==================
 
 ``generate_with_defects(name, out_dir, plan)`` writes the dataset and ``planted_defects.json``
@@ -141,12 +141,13 @@ def with_outlier(
 
 
 def with_random_actions(ep: scene.CanonicalEpisode, rng: np.random.Generator):
-    """Dims 0-5 replaced by noise drawn uniformly over the episode's own per-dim range (a dim
-    that never moves stays still), the gripper commands shuffled; pose and images unchanged, so
-    the actions no longer follow what the cameras show, nor have a typical value."""
+    """Dims 0-5 replaced by noise drawn uniformly over the whole world's action range
+    (``scene.action_bounds``, the same for every episode: dims that never move stay still), the
+    gripper commands shuffled; pose and images unchanged. Nothing in the episode predicts these
+    actions: not the images, nor (as noise over the episode's own range would) its direction."""
+    low, high = scene.action_bounds()
     action = ep.action.copy()
-    lo, hi = ep.action[:, :6].min(axis=0), ep.action[:, :6].max(axis=0)
-    action[:, :6] = lo + rng.uniform(0.0, 1.0, size=(ep.length, 6)) * (hi - lo)
+    action[:, :6] = low + rng.uniform(0.0, 1.0, size=(ep.length, 6)) * (high - low)
     action[:, 6] = rng.permutation(ep.action[:, 6])
     return _with(ep, action=action)
 

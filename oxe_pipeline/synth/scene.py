@@ -23,6 +23,7 @@ COLOURS = {
     "purple": (150, 60, 200),
 }
 MAX_STEP = 0.05  # metres per step, translation
+YAW_STEP = 0.15  # radians per step, the gripper's turn towards the block's yaw
 TABLE = 0.5  # the blocks lie in [-TABLE, TABLE]^2
 
 
@@ -91,7 +92,7 @@ def make_episode(rng: np.random.Generator, length: int, distractors: int = 0) ->
         else:
             step = np.array([0.0, 0.0, 0.03]) + rng.normal(0, 0.001, size=3)
         grip_cmd[t] = 0.0 if grasped else 1.0
-        yaw_step = np.clip(0.4 * (goal_yaw - p[5]), -0.15, 0.15)
+        yaw_step = np.clip(0.4 * (goal_yaw - p[5]), -YAW_STEP, YAW_STEP)
         rot = np.array(
             [0.0, 0.0, yaw_step]
         )  # the gripper turns to the block's yaw; roll, pitch stay
@@ -107,6 +108,13 @@ def make_episode(rng: np.random.Generator, length: int, distractors: int = 0) ->
     joints = np.cumsum(rng.normal(0, 0.02, size=(length, 7)), axis=0) + rng.uniform(-1, 1, size=7)
     instruction = f"pick up the {blocks[target][0]} block"
     return CanonicalEpisode(pose, action, gripper_state, joints, blocks, target, instruction)
+
+
+def action_bounds() -> tuple[np.ndarray, np.ndarray]:
+    """(low [6], high [6]): the range every expert motion command of this world lies in
+    (translation within MAX_STEP per axis, roll and pitch never move, yaw within YAW_STEP)."""
+    high = np.array([MAX_STEP, MAX_STEP, MAX_STEP, 0.0, 0.0, YAW_STEP])
+    return -high, high
 
 
 def _grid(h: int, w: int):
