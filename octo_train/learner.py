@@ -1,8 +1,9 @@
 """The learner: the Octo model, its AdamW optimizer and the jitted train / eval / sampling steps.
 
 AdamW (weight decay 0.1 on kernels only), gradient clipping 1.0, learning rate with linear warmup
-then inverse square-root decay, as the report's table (or a cosine decay to 0). Each step's randomness is
-``fold_in(seed, step)``, so a resumed run takes the same steps as an uninterrupted one.
+then inverse square-root decay, as the report's table (or a cosine decay to 0). Each step's
+randomness is ``fold_in(seed, step)``, so a resumed run takes the same steps as an
+uninterrupted one.
 
 The steps run over a device mesh (``parallel.py``): batches sharded on their leading axis,
 parameters and optimizer state replicated or FSDP-sharded, their buffers donated to the step;
