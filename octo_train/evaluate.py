@@ -20,6 +20,7 @@ from oxe_pipeline.core import schema
 from oxe_pipeline.stream.eval_samples import episodes_as_samples
 
 __all__ = [  # episodes_as_samples is the stream's, importable from here too
+    "ACTION_DIMS",
     "episodes_as_samples",
     "evaluate_mean_baseline",
     "evaluate_policy",
@@ -37,12 +38,17 @@ def _stack(samples: list[dict[str, Any]]) -> tuple[dict, dict]:
     return obs, task
 
 
-def score(pred: np.ndarray, truth: np.ndarray, std: np.ndarray) -> dict[str, float]:
-    """pred/truth [N, 7] -> normalized mean squared error of dims 0-5 and gripper accuracy."""
+ACTION_DIMS = ("x", "y", "z", "roll", "pitch", "yaw")  # dims 0-5 of the standard action
+
+
+def score(pred: np.ndarray, truth: np.ndarray, std: np.ndarray) -> dict[str, Any]:
+    """pred/truth [N, 7] -> normalized mean squared error of dims 0-5 (overall and per dim,
+    ``per_dim`` keyed by ACTION_DIMS) and gripper accuracy."""
     s = np.maximum(np.asarray(std[:6], np.float64), 1e-6)
     err = ((pred[:, :6] - truth[:, :6]) / s) ** 2
     return {
         "action_mse": float(err.mean()),
+        "per_dim": {d: float(v) for d, v in zip(ACTION_DIMS, err.mean(axis=0), strict=True)},
         "gripper_accuracy": float(np.mean((pred[:, 6] > 0.5) == (truth[:, 6] > 0.5))),
         "n": int(len(pred)),
     }
@@ -91,6 +97,9 @@ def _overall(per: dict[str, dict]) -> dict[str, float]:
     n = sum(v["n"] for v in per.values())
     return {
         "action_mse": sum(v["action_mse"] * v["n"] for v in per.values()) / n,
+        "per_dim": {
+            d: sum(v["per_dim"][d] * v["n"] for v in per.values()) / n for d in ACTION_DIMS
+        },
         "gripper_accuracy": sum(v["gripper_accuracy"] * v["n"] for v in per.values()) / n,
         "n": n,
     }

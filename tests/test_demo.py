@@ -60,6 +60,10 @@ def test_short_demo_end_to_end(tmp_path):
     # the numbers in the report are the run's own
     assert f"{s['mean_action']['action_mse']['mean']:.3f}" in report
     assert (
+        f"| yaw | {s['learned']['per_dim']['yaw']:.3f} | {s['curated']['per_dim']['yaw']:.3f}"
+        in report
+    )
+    assert (
         len(s["curated"]["action_mse"]["values"]) == 2
         and len(s["unaligned"]["gripper_accuracy"]["values"]) == 1
     )

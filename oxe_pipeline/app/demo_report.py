@@ -239,7 +239,24 @@ def _evaluation_section(s: dict[str, Any]) -> list[str]:
         lines.append(
             f"| {label} | {m['mean']:.3f} +- {m['spread'] / 2:.3f} | {a['mean']:.1%} +- {a['spread'] / 2:.1%} |"
         )
-    return lines + _per_dataset_table(s) + _verdict_lines(s["verdict"])
+    return lines + _per_dataset_table(s) + _per_dim_table(s) + _verdict_lines(s["verdict"])
+
+
+def _per_dim_table(s: dict[str, Any]) -> list[str]:
+    """Action error per dimension: which parts of the motion the policies have learned."""
+    kinds = [k for k in ("learned", "curated", "unaligned", "mean_action") if k in s]
+    dims = list(s["mean_action"]["per_dim"])
+    lines = [
+        "",
+        "Per action dimension (normalized MSE on the good datasets, mean over seeds; a dimension "
+        "the data never moves is 0; one near the mean action's is not learned yet):",
+        "",
+        "| dimension | " + " | ".join(k.replace("_", " ") for k in kinds) + " |",
+        "|---" * (len(kinds) + 1) + "|",
+    ]
+    for d in dims:
+        lines.append(f"| {d} | " + " | ".join(f"{s[k]['per_dim'][d]:.3f}" for k in kinds) + " |")
+    return lines
 
 
 def _per_dataset_table(s: dict[str, Any]) -> list[str]:

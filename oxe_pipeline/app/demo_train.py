@@ -192,6 +192,7 @@ def summarize(scores: dict[str, list], baseline: dict) -> dict[str, Any]:
     out: dict[str, Any] = {kind: _over_seeds(runs) for kind, runs in scores.items()}
     out["mean_action"] = {
         **{m: {"mean": baseline[m], "spread": 0.0, "values": [baseline[m]]} for m in METRICS},
+        "per_dim": baseline["per_dim"],
         "datasets": {n: {m: v[m] for m in METRICS} for n, v in baseline["datasets"].items()},
     }
     out["verdict"] = _verdict(out["curated"], out["unaligned"], out["mean_action"])
@@ -242,6 +243,9 @@ def _over_seeds(runs: list[dict]) -> dict[str, Any]:
     out["datasets"] = {
         n: {m: float(np.mean([r["datasets"][n][m] for r in runs])) for m in METRICS}
         for n in runs[0]["datasets"]
+    }
+    out["per_dim"] = {
+        d: float(np.mean([r["per_dim"][d] for r in runs])) for d in runs[0]["per_dim"]
     }
     return out
 
