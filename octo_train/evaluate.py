@@ -93,7 +93,7 @@ def evaluate_mean_baseline(
     return {"datasets": per, **_overall(per)}
 
 
-def _overall(per: dict[str, dict]) -> dict[str, float]:
+def _overall(per: dict[str, dict]) -> dict[str, Any]:
     n = sum(v["n"] for v in per.values())
     return {
         "action_mse": sum(v["action_mse"] * v["n"] for v in per.values()) / n,

@@ -111,8 +111,9 @@ def make_episode(rng: np.random.Generator, length: int, distractors: int = 0) ->
 
 
 def action_bounds() -> tuple[np.ndarray, np.ndarray]:
-    """(low [6], high [6]): the range every expert motion command of this world lies in
-    (translation within MAX_STEP per axis, roll and pitch never move, yaw within YAW_STEP)."""
+    """(low [6], high [6]): the range of this world's expert motion commands, up to their
+    1 mm noise (translation within MAX_STEP per axis, roll and pitch never move, yaw within
+    YAW_STEP)."""
     high = np.array([MAX_STEP, MAX_STEP, MAX_STEP, 0.0, 0.0, YAW_STEP])
     return -high, high
 
