@@ -364,3 +364,12 @@ def test_sample_actions_after_overfitting_returns_the_recorded_actions_in_robot_
     moving = np.array(st["std"][:6]) > 1e-6
     assert (err[moving] < 0.25 * spread[moving]).all(), (err, spread)
     assert np.mean((got[valid][:, 6] > 0.5) == (recorded[:, 6] > 0.5)) > 0.9
+
+
+@pytest.mark.parametrize("key", T.SPEC_SETTINGS)
+def test_stream_overrides_that_change_the_model_inputs_are_refused(key, tmp_path):
+    # the spec comes from the manifest; a window or image size the stream alone changed would
+    # feed the model batches of another shape (a broadcasting error deep in the step)
+    with pytest.raises(T.OxeError, match=key):
+        T.train(str(tmp_path / "m.json"), str(tmp_path / "run"), stream_overrides={key: 1})
+    assert not (tmp_path / "run").exists()
