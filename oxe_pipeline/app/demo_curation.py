@@ -3,8 +3,8 @@ planted, and `oxe mix learn` giving the bad dataset less than its balanced share
 of the learned (QA-filtered) mixture against the size-balanced one is made in demo_train.
 
 The bad dataset is jaco_play in its real raw schema (it stores its actions, so what is planted
-survives conversion), 5x the size of each good dataset so size balancing gives it most of
-the mixture (57%), as a large low-quality dataset gets under Octo's size-balanced recipe: most
+survives conversion), 10x the size of each good dataset so size balancing gives it most of
+the mixture (72%), as a large low-quality dataset gets under Octo's size-balanced recipe: most
 episodes' actions are noise over the world's whole action range that nothing in the episode
 explains, some are exact duplicates of its clean episodes and some hold still for a stretch
 (the defects of ``synth.defects``).
@@ -25,7 +25,7 @@ from oxe_pipeline.stream import manifest
 from oxe_pipeline.synth import defects
 
 BAD_DATASET = "jaco_play"
-BAD_SIZE = 5.0  # episodes, against each good dataset's
+BAD_SIZE = 10.0  # episodes, against each good dataset's
 PLANTED = {"duplicate": 0.15, "idle": 0.15}  # shares of its episodes; the rest random actions
 QA_FILTERS = ["duplicate", "idle"]
 # reference and proxy steps of octo-mini, the smallest real size, at batch 16. Measured on the
@@ -34,8 +34,10 @@ QA_FILTERS = ["duplicate", "idle"]
 # reference that weak cannot tell hard-but-learnable data from noise); dummy 1000 + 500 gave
 # the bad one 24%; octo-mini 300 + 150 bad 16%, fractal 10%; octo-mini 800 + 400 (about 90 s
 # of training) bad 9%, the good ones 27-32% each. With the bad dataset 5x and noise over the
-# world's range: bad 8.6% (0.18x its 47% after QA), the good ones 18-37%.
-LEARN_MODEL, LEARN_STEPS = "octo-mini", (800, 400)
+# world's range, 800 + 400: bad 8.6%, but fractal 18.4% against bridge's 36.7% (the learned
+# runs' worst dataset in 6 of 8); 800 + 800 evens the good ones out (23-34%), bad 14%. With the
+# bad dataset 10x, 800 + 800 (about 100 s): bad 15.4% (0.24x its 64% after QA), good 25-31%.
+LEARN_MODEL, LEARN_STEPS = "octo-mini", (800, 800)
 
 
 def generate_bad(run: DemoRun) -> None:
