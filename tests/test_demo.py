@@ -77,6 +77,8 @@ def test_short_demo_end_to_end(tmp_path):
     assert len(s["learned"]["action_mse"]["values"]) == 2
     v = s["learned_verdict"]
     assert "## Curation that learns" in report and f"{v['mean_error']['gap']:+.3f}" in report
+    good = 1 - results["learned"]["weights"]["jaco_play"]  # the learned runs' good samples
+    assert f"{good:.0%} learned + QA" in report
     assert (out / "learned_mixture.toml").exists() and (out / "learned_mixture.json").exists()
 
 

@@ -342,11 +342,20 @@ def _curation_section(r: dict[str, Any]) -> list[str]:
         lines.append(
             f"| {d['name']} | {d['initial']:.1%} | {d['learned']:.1%} | {d['ratio']:.2f} |"
         )
-    lines += ["", "![weights](plots/learned_weights.png)", "", *_learned_vs_balanced(v)]
+    good = 1.0 - q.get("balanced_share", 0.0), 1.0 - learned["weights"].get(bad, 0.0)
+    lines += [
+        "",
+        "![weights](plots/learned_weights.png)",
+        "",
+        f"Good datasets' share of the training samples: {good[0]:.0%} size-balanced, "
+        f"{good[1]:.0%} learned + QA.",
+        "",
+        *_learned_vs_balanced(v, r["summary"]["mean_action"]),
+    ]
     return lines
 
 
-def _learned_vs_balanced(v: dict[str, Any]) -> list[str]:
+def _learned_vs_balanced(v: dict[str, Any], baseline: dict[str, Any]) -> list[str]:
     lines = [
         "Held-out action error on the good datasets, trained on the learned (QA-filtered) mixture "
         "against the size-balanced one (same model, steps and seeds; mean over seeds, spread in brackets):",
@@ -360,6 +369,12 @@ def _learned_vs_balanced(v: dict[str, Any]) -> list[str]:
             f"| {label} | {x['learned']['mean']:.3f} ({x['learned']['spread']:.3f}) | "
             f"{x['balanced']['mean']:.3f} ({x['balanced']['spread']:.3f}) | {x['gap']:+.3f} |"
         )
+    worst = max(d["action_mse"] for d in baseline["datasets"].values())
+    lines += [
+        "",
+        f"The mean-action baseline: {baseline['action_mse']['mean']:.3f} mean error, "
+        f"{worst:.3f} for its worst dataset.",
+    ]
     verdict = "yes" if v["better"] else "no"
     apart = "yes" if v.get("apart") else "no"
     return lines + [
