@@ -9,6 +9,7 @@ import numpy as np
 
 from octo_train.config import TrainConfig
 from octo_train.model import ModelSpec, model_inputs
+from oxe_pipeline.core.errors import OxeError
 from oxe_pipeline.stream import Stream
 from oxe_pipeline.stream.manifest import settings_of
 
@@ -21,6 +22,20 @@ def spec_from_manifest(manifest: dict[str, Any], text_dim: int) -> ModelSpec:
     s = settings_of(manifest)
     cameras = tuple((role, tuple(size)) for role, size in s.image_sizes.items())
     return ModelSpec(cameras, s.window, s.action_horizon, manifest["action_dim"], text_dim)
+
+
+SPEC_SETTINGS = ("window", "action_horizon", "image_sizes")  # the stream settings the spec reads
+
+
+def check_stream_overrides(overrides: dict[str, Any]) -> None:
+    """Refuse stream overrides that would change the model's inputs (the spec is the
+    manifest's): those belong in the mixture's [stream] table, so the manifest says them."""
+    bad = sorted(set(overrides) & set(SPEC_SETTINGS))
+    if bad:
+        raise OxeError(
+            f"stream overrides {', '.join(bad)} change what the model is built for; set them in "
+            "the mixture's [stream] table and rebuild the manifest"
+        )
 
 
 def prepare(batch: dict[str, Any], spec: ModelSpec, encoder) -> Prepared:

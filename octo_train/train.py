@@ -33,7 +33,13 @@ from octo_train.checkpoints import (
     save_checkpoint,
 )
 from octo_train.config import ModelConfig, TrainConfig, model_config
-from octo_train.data import Prepared, prepare, spec_from_manifest, validation_batches
+from octo_train.data import (
+    Prepared,
+    check_stream_overrides,
+    prepare,
+    spec_from_manifest,
+    validation_batches,
+)
 from octo_train.learner import Learner, dummy_inputs, learning_rate, make_optimizer
 from octo_train.metrics import log_metrics, tensorboard_writer, truncate_metrics
 from octo_train.model import ModelSpec, count_params
@@ -160,7 +166,7 @@ def train(
     gradient accumulation (default: this process alone, over all its devices)."""
     import jax
 
-    _check_stream_overrides(stream_overrides or {})
+    check_stream_overrides(stream_overrides or {})
     pcfg = parallel_cfg or parallel.ParallelConfig()
     run = _set_up(
         manifest_path, run_dir, model, model_overrides, train_cfg, resume, init_from, pcfg
@@ -199,19 +205,6 @@ def train(
 
 
 # ------------------------------------------------------------------------------ set-up
-
-SPEC_SETTINGS = ("window", "action_horizon", "image_sizes")  # what the model is built for
-
-
-def _check_stream_overrides(overrides: dict[str, Any]) -> None:
-    """Refuse stream overrides that would change the model's inputs (the spec is the
-    manifest's): those belong in the mixture's [stream] table, so the manifest says them."""
-    bad = sorted(set(overrides) & set(SPEC_SETTINGS))
-    if bad:
-        raise OxeError(
-            f"stream overrides {', '.join(bad)} change what the model is built for; set them in "
-            "the mixture's [stream] table and rebuild the manifest"
-        )
 
 
 def _set_up(

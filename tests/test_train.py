@@ -12,6 +12,7 @@ from oxe_cli import OXE, oxe
 from octo_train import checkpoints
 from octo_train import train as T
 from octo_train.config import TrainConfig, model_config
+from octo_train.data import SPEC_SETTINGS
 from octo_train.metrics import read_metrics
 from octo_train.policy import OctoPolicy
 from octo_train.text import text_encoder
@@ -366,7 +367,7 @@ def test_sample_actions_after_overfitting_returns_the_recorded_actions_in_robot_
     assert np.mean((got[valid][:, 6] > 0.5) == (recorded[:, 6] > 0.5)) > 0.9
 
 
-@pytest.mark.parametrize("key", T.SPEC_SETTINGS)
+@pytest.mark.parametrize("key", SPEC_SETTINGS)
 def test_stream_overrides_that_change_the_model_inputs_are_refused(key, tmp_path):
     # the spec comes from the manifest; a window or image size the stream alone changed would
     # feed the model batches of another shape (a broadcasting error deep in the step)
