@@ -75,6 +75,17 @@ SIZES: dict[str, ModelConfig] = {
     "octo-mini": ModelConfig(
         "octo-mini", layers=2, width=128, heads=4, stem_channels=(16, 32, 64, 128)
     ),
+    # not in the report either: octo-mini at half the width, a smaller stem and head; the demo's
+    # model (2.6x octo-mini's steps per second on a 2-core CPU at 64x64, batch 16)
+    "octo-micro": ModelConfig(
+        "octo-micro",
+        layers=2,
+        width=64,
+        heads=2,
+        stem_channels=(8, 16, 32, 64),
+        head_hidden=128,
+        head_blocks=2,
+    ),
     "octo-tiny": ModelConfig("octo-tiny", layers=12, width=192, heads=3),
     "octo-small": ModelConfig("octo-small", layers=12, width=384, heads=6),  # the report's 27M
     "octo-base": ModelConfig("octo-base", layers=12, width=768, heads=12),  # the report's 93M

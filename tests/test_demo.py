@@ -1,6 +1,6 @@
 """A shortened `oxe demo` end to end (few episodes, a dummy model, few steps), so CI keeps the
-main job working. The full demo (`make demo`) picks octo-tiny or octo-mini to fit its
-15-minute budget."""
+main job working. The full demo (`make demo`) trains octo-micro for the steps its configuration
+fixes; the clock only decides whether it warns before training."""
 
 import json
 import os
@@ -19,6 +19,8 @@ def test_short_demo_end_to_end(tmp_path):
         "dummy",
         "--steps",
         "3",
+        "--learn-steps",
+        "3,2",
         "--episodes",
         "3",
         "--eval-episodes",
@@ -32,9 +34,8 @@ def test_short_demo_end_to_end(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     runs = sorted(os.listdir(out / "runs"))
-    assert runs == ["curated_seed3", "curated_seed5", "learned_seed3", "learned_seed5"] + [
-        "unaligned_seed3"
-    ]
+    kinds = ("balanced", "curated", "learned", "unaligned")
+    assert runs == [f"{k}_seed{s}" for k in kinds for s in (3, 5)]
     report = (out / "report.md").read_text()
     results = json.loads((out / "results.json").read_text())
     for plot in (
@@ -48,30 +49,40 @@ def test_short_demo_end_to_end(tmp_path):
     ):
         assert (out / "plots" / plot).read_bytes()[:4] == b"\x89PNG", plot
         assert f"plots/{plot}" in report
-    assert {k: v for k, v in results["choice"].items() if k != "why"} == {
+    c = results["choice"]
+    assert {k: c[k] for k in ("model", "image_size", "wrist_size", "batch_size", "steps")} == {
         "model": "dummy",
         "image_size": [32, 32],
         "wrist_size": [16, 16],
         "batch_size": 4,
         "steps": 3,
-        "runs": 5,
     }
+    assert c["runs"] == 8 and results["seeds"] == [3, 5]
+    learn = results["learned"]["config"]
+    assert (learn["model"], learn["reference_steps"], learn["proxy_steps"]) == ("dummy", 3, 2)
     s = results["summary"]
     # the numbers in the report are the run's own
     assert f"{s['mean_action']['action_mse']['mean']:.3f}" in report
     assert (
-        f"| yaw | {s['learned']['per_dim']['yaw']:.3f} | {s['curated']['per_dim']['yaw']:.3f}"
+        f"| yaw | {s['curated']['per_dim']['yaw']:.3f} | {s['unaligned']['per_dim']['yaw']:.3f}"
         in report
     )
-    assert (
-        len(s["curated"]["action_mse"]["values"]) == 2
-        and len(s["unaligned"]["gripper_accuracy"]["values"]) == 1
-    )
+    for kind in kinds:
+        assert len(s[kind]["action_mse"]["values"]) == 2, kind
     for name in ("bridge_dataset", "fractal20220817_data", "taco_play"):
         assert os.path.exists(out / "std" / name) and os.path.exists(out / "std_unaligned" / name)
         assert name in s["curated"]["datasets"] and name in s["learned"]["datasets"]
     # the bad dataset: in the mixture, checked by oxe qa, weighted by oxe mix learn, not evaluated
+    # nor in the gripper-alignment ablation, which trains on the good datasets alone
     assert "jaco_play" not in s["curated"]["datasets"]
+    assert not os.path.exists(out / "std_unaligned" / "jaco_play")
+    good = json.loads((out / "manifest_curated.json").read_text())["datasets"]
+    assert "jaco_play" not in {d["name"] for d in good}
+    assert set(s["verdicts"]) == {
+        "trained_beats_mean_action",
+        "aligned_beats_unaligned_on_gripper",
+        "learned_beats_balanced",
+    }
     assert results["qa"]["bad_dataset"] == "jaco_play"
     assert {d["name"] for d in results["learned"]["datasets"]} >= {"jaco_play", "taco_play"}
     assert len(s["learned"]["action_mse"]["values"]) == 2
@@ -103,3 +114,36 @@ def test_learned_verdict_tells_a_gap_beyond_the_spread_from_ranges_apart():
     assert close["mean_error"]["gap"] == pytest.approx(0.09)
     mixed = learned_verdict([_scores(0.40, 0.50), _scores(0.55, 0.65)], balanced)
     assert not mixed["apart"] and not mixed["better"]
+
+
+def test_a_fast_and_a_slow_machine_plan_the_same_steps(tmp_path, monkeypatch, capsys):
+    """The probe's speed only decides the estimate and the warning, never the steps."""
+    from oxe_pipeline.app import demo_train
+    from oxe_pipeline.app.demo_state import DEMO_MODEL, DEMO_STEPS, DemoRun
+
+    plans = {}
+    for label, per_step in (("fast", 0.001), ("slow", 5.0)):
+        monkeypatch.setattr(demo_train, "time_a_step", lambda *a, per_step=per_step, **k: per_step)
+        run = DemoRun(str(tmp_path), 15.0, DEMO_MODEL, DEMO_STEPS, 40, 12, (0, 1), 64, 16, (8, 8))
+        run.runs = demo_train.planned_runs(run.seeds)
+        run.manifests["curated"] = "unused: the probe is replaced"
+        plans[label] = (demo_train._plan(run, {}), run.results["choice"], capsys.readouterr().out)
+    (fast, fast_choice, fast_out), (slow, slow_choice, slow_out) = plans["fast"], plans["slow"]
+    assert fast == slow == (DEMO_MODEL, DEMO_STEPS)
+    fixed = ("model", "steps", "runs", "batch_size", "learning_rate", "lr_schedule")
+    assert {k: fast_choice[k] for k in fixed} == {k: slow_choice[k] for k in fixed}
+    assert slow_choice["estimated_minutes"] > 15 > fast_choice["estimated_minutes"]
+    assert "warning" in slow_out and "past the 15-minute limit" in slow_out
+    assert "warning" not in fast_out
+
+
+def test_gap_is_better_only_beyond_the_larger_spread():
+    from oxe_pipeline.app.demo_train import gap
+
+    g = gap([0.30, 0.34], [0.60, 0.50])  # gap 0.23, spreads 0.04 and 0.10
+    assert g["better"] and g["apart"] and g["spread"] == pytest.approx(0.10)
+    assert g["gap"] == pytest.approx(0.23)
+    close = gap([0.30, 0.34], [0.40])  # gap 0.08 against the better side's spread 0.04
+    assert close["better"]
+    wide = gap([0.10, 0.50], [0.40])  # gap 0.10 against a spread of 0.40
+    assert not wide["better"] and not wide["apart"]

@@ -8,7 +8,9 @@ import sys
 
 import click
 
+from octo_train.config import SIZES
 from oxe_pipeline.app.cli_options import echo_json
+from oxe_pipeline.app.demo_state import DEMO_LEARN_STEPS, DEMO_MODEL, DEMO_STEPS
 
 
 @click.command()
@@ -20,7 +22,7 @@ from oxe_pipeline.app.cli_options import echo_json
     "--config",
     "model",
     default=None,
-    type=click.Choice(["dummy", "octo-mini", "octo-tiny", "octo-small", "octo-base"]),
+    type=click.Choice(list(SIZES)),
     help="Model size  [default: octo-tiny; with --init, the pretrained run's size]",
 )
 @click.option("--steps", type=click.IntRange(min=1), default=1000, show_default=True)
@@ -115,17 +117,29 @@ _PARALLEL_KEYS = ("coordinator", "num_processes", "process_id", "shard_params", 
     type=float,
     default=15.0,
     show_default=True,
-    help="Time budget; training steps are chosen to fit it.",
+    help="Time limit: before training, the demo times a few steps and warns when this machine "
+    "would take longer. It never cuts steps: the numbers are the same on any machine.",
 )
 @click.option(
     "--model",
-    default="auto",
+    default=DEMO_MODEL,
     show_default=True,
-    type=click.Choice(["auto", "dummy", "octo-mini", "octo-tiny", "octo-small"]),
-    help="auto: octo-tiny when it can learn within the budget, else octo-mini.",
+    type=click.Choice(list(SIZES)),
+    help="Model size of every training run and of `oxe mix learn`.",
 )
 @click.option(
-    "--steps", type=click.IntRange(min=1), help="Training steps per run (default: fit the budget)."
+    "--steps",
+    type=click.IntRange(min=1),
+    default=DEMO_STEPS,
+    show_default=True,
+    help="Training steps per run.",
+)
+@click.option(
+    "--learn-steps",
+    default=",".join(map(str, DEMO_LEARN_STEPS)),
+    show_default=True,
+    callback=lambda ctx, param, value: _step_pair(value),
+    help="`oxe mix learn`'s reference and proxy steps, comma-separated.",
 )
 @click.option(
     "--episodes",
@@ -134,7 +148,7 @@ _PARALLEL_KEYS = ("coordinator", "num_processes", "process_id", "shard_params", 
     show_default=True,
     help="Generated training episodes per dataset.",
 )
-@click.option("--eval-episodes", type=click.IntRange(min=1), default=6, show_default=True)
+@click.option("--eval-episodes", type=click.IntRange(min=1), default=12, show_default=True)
 @click.option(
     "--image-size",
     type=click.IntRange(min=16),
@@ -148,10 +162,21 @@ _PARALLEL_KEYS = ("coordinator", "num_processes", "process_id", "shard_params", 
     default="0,1",
     show_default=True,
     callback=lambda ctx, param, value: _seed_list(value),
-    help="Comma-separated training seeds of the curated and learned runs (at least 2: the "
-    "comparisons are judged against their spread); the unaligned run uses the first.",
+    help="Comma-separated training seeds, each used by every kind of run (at least 2: the "
+    "comparisons are judged against their spread).",
 )
-def demo(out_dir, minutes, model, steps, episodes, eval_episodes, image_size, batch_size, seeds):
+def demo(
+    out_dir,
+    minutes,
+    model,
+    steps,
+    learn_steps,
+    episodes,
+    eval_episodes,
+    image_size,
+    batch_size,
+    seeds,
+):
     """The main job end to end on a built-in default: generate, convert, inspect, mix, train, evaluate, report."""
     from oxe_pipeline.app.demo import run_demo  # lazily: the demo trains, so it loads JAX and Flax
 
@@ -160,12 +185,24 @@ def demo(out_dir, minutes, model, steps, episodes, eval_episodes, image_size, ba
         minutes=minutes,
         model=model,
         steps=steps,
+        learn_steps=learn_steps,
         episodes=episodes,
         eval_episodes=eval_episodes,
         image_size=image_size,
         batch_size=batch_size,
         seeds=seeds,
     )
+
+
+def _step_pair(value: str) -> tuple[int, int]:
+    """ "800,800" -> (800, 800): two positive step counts."""
+    try:
+        pair = tuple(int(v) for v in value.split(","))
+    except ValueError:
+        pair = ()
+    if len(pair) != 2 or min(pair) < 1:
+        raise click.BadParameter(f"{value!r}: give two positive integers, e.g. 800,800")
+    return pair
 
 
 def _seed_list(value: str) -> tuple[int, ...]:

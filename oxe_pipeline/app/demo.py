@@ -5,14 +5,16 @@
    relative +-1 gripper commands, actions in a dict; taco_play: -1/+1 gripper with +1 open,
    wrist camera), plus held-out episodes for evaluation, and a bad dataset (jaco_play: random
    actions, planted duplicates and idle stretches; app/demo_curation.py);
-2. convert them (Beam) with gripper alignment, and once more without it (the debugging
-   option), and the real Bridge sample when ../shared has it;
+2. convert them (Beam) with gripper alignment, the good ones once more without it (the
+   debugging option), and the real Bridge sample when ../shared has it;
 3. inspect: statistics, the mixture's shares;
 4. `oxe qa`: episode-level quality flags, checked against what was planted;
-5. build the weighted mixture's manifests; picture some samples; learn the QA-filtered
-   mixture's weights (`oxe mix learn`, the smallest model);
-6. train an Octo policy on the CPU (octo-tiny when its steps fit the budget, else octo-mini) on
-   the curated (size-balanced) and learned mixtures, two seeds each, and the unaligned one;
+5. build the manifests; picture some samples; learn the QA-filtered mixture's weights
+   (`oxe mix learn`);
+6. train Octo policies on the CPU (octo-micro, steps fixed by the configuration, every kind
+   with every seed): the gripper-alignment ablation on the good datasets alone (curated:
+   aligned, and unaligned), and Octo's size-balanced recipe against the learned + QA-filtered
+   weights on the mixture with the bad dataset;
 7. evaluate on held-out episodes of the good datasets against a mean-action baseline; write
    DIR/report.md.
 
@@ -34,14 +36,38 @@ from mixtures.resolve import resolve
 from oxe_pipeline import convert, stats
 from oxe_pipeline.app import demo_curation, demo_report, inspection, plots
 from oxe_pipeline.app.demo_curation import BAD_DATASET
-from oxe_pipeline.app.demo_state import DEMO_DATASETS, DIRS, DemoRun, say
+from oxe_pipeline.app.demo_state import (
+    DEMO_DATASETS,
+    DEMO_LEARN_STEPS,
+    DEMO_MODEL,
+    DEMO_STEPS,
+    DIRS,
+    DemoRun,
+    say,
+)
 from oxe_pipeline.core import paths
 from oxe_pipeline.stream import manifest
 from oxe_pipeline.stream.report import sample_stream
 from oxe_pipeline.synth import samples
 from standardizers import registry
 
-__all__ = ["DEMO_DATASETS", "MIXTURE", "run_demo"]
+__all__ = ["DEMO_DATASETS", "GOOD_MIXTURE", "MIXTURE", "run_demo"]
+
+# the gripper-alignment ablation's mixture: the good datasets alone
+GOOD_MIXTURE = """name = "demo_good"
+description = "The demo's three good OXE datasets with different conventions, size-balanced."
+balance = true
+rules = ["require_images", "require_eef_delta"]
+
+[[datasets]]
+name = "bridge_dataset"
+
+[[datasets]]
+name = "fractal20220817_data"
+
+[[datasets]]
+name = "taco_play"
+"""
 
 MIXTURE = """name = "demo"
 description = "Three OXE datasets with different conventions and a bad one (jaco_play: random actions, duplicates, idle stretches), size-balanced (Octo's recipe)."
@@ -67,17 +93,28 @@ def run_demo(
     out_dir: str,
     *,
     minutes: float = 15.0,
-    model: str = "auto",
-    steps: int | None = None,
+    model: str = DEMO_MODEL,
+    steps: int = DEMO_STEPS,
     episodes: int = 40,
-    eval_episodes: int = 6,
+    eval_episodes: int = 12,
     seeds: tuple[int, ...] = (0, 1),
     image_size: int = 64,
     batch_size: int = 16,
+    learn_steps: tuple[int, int] = DEMO_LEARN_STEPS,
 ) -> dict[str, Any]:
-    """Run the demo into ``out_dir`` within about ``minutes``; returns the report's numbers."""
+    """Run the demo into ``out_dir``; returns the report's numbers. Everything it computes is
+    fixed by these arguments; ``minutes`` is the time limit it warns about before training."""
     run = DemoRun(
-        out_dir, minutes, model, steps, episodes, eval_episodes, seeds, image_size, batch_size
+        out_dir,
+        minutes,
+        model,
+        steps,
+        episodes,
+        eval_episodes,
+        seeds,
+        image_size,
+        batch_size,
+        learn_steps,
     )
     for key in DIRS:
         os.makedirs(run.dir(key), exist_ok=True)
@@ -133,8 +170,8 @@ def convert_datasets(run: DemoRun) -> None:
     for name in (*DEMO_DATASETS, BAD_DATASET):
         std = registry.get(name)
         convert.convert(std, run.raw[name], run.dir("std"), opts)
-        convert.convert(std, run.raw[name], run.dir("std_unaligned"), unaligned)
-        if name != BAD_DATASET:  # evaluation is on the good datasets
+        if name != BAD_DATASET:  # the ablation and evaluation are on the good datasets
+            convert.convert(std, run.raw[name], run.dir("std_unaligned"), unaligned)
             convert.convert(std, run.dataset("raw_eval", name), run.dir("std_eval"), quiet)
     run.real = paths.real_bridge_sample()
     if run.real:
@@ -152,6 +189,8 @@ def inspect(run: DemoRun) -> None:
     run.mix_file = os.path.join(run.out_dir, "demo_mixture.toml")
     with open(run.mix_file, "w") as f:
         f.write(MIXTURE)
+    with open(run.good_mix_file, "w") as f:
+        f.write(GOOD_MIXTURE)
     for name in (*DEMO_DATASETS, BAD_DATASET):
         path = run.dataset("std", name)
         st, _ = stats.load_statistics(path)
@@ -184,23 +223,28 @@ def inspect(run: DemoRun) -> None:
 
 
 def mix(run: DemoRun) -> None:
-    """5/7: the curated and unaligned manifests, a sample of the curated stream, and the
-    QA-filtered mixture's learned weights (`oxe mix learn`) with their manifest."""
-    say("5/7 build the weighted mixture's manifests (curated, unaligned) and learn its weights")
+    """5/7: the manifests (curated and unaligned: the good datasets; balanced: the mixture with
+    the bad dataset), a sample of the balanced stream, and the QA-filtered mixture's learned
+    weights (`oxe mix learn`) with their manifest."""
+    say("5/7 build the mixtures' manifests (curated, unaligned, balanced) and learn the weights")
     stream = {
         "image_sizes": {"primary": list(run.size), "wrist": list(run.wrist)},
         "shuffle_buffer": 2000,
         "batch_size": run.batch_size,
     }
-    for kind, data_dir in (("curated", run.dir("std")), ("unaligned", run.dir("std_unaligned"))):
-        m = manifest.build_manifest(run.mix_file, data_dir, stream)
+    for kind, mix_file, data_dir in (
+        ("curated", run.good_mix_file, run.dir("std")),
+        ("unaligned", run.good_mix_file, run.dir("std_unaligned")),
+        ("balanced", run.mix_file, run.dir("std")),
+    ):
+        m = manifest.build_manifest(mix_file, data_dir, stream)
         run.manifests[kind] = os.path.join(run.out_dir, f"manifest_{kind}.json")
         manifest.write_manifest(m, run.manifests[kind])
         click.echo(
             f"  {run.manifests[kind]}: "
             + ", ".join(f"{x['name']} {x['weight']:.0%}" for x in m["datasets"])
         )
-    sampled = sample_stream(run.manifests["curated"], batches=30, grid=run.plot("samples.png"))
+    sampled = sample_stream(run.manifests["balanced"], batches=30, grid=run.plot("samples.png"))
     run.results["stream"] = {
         "samples_per_s": sampled["samples_per_s"],
         "peak_rss_mb": sampled["peak_rss_mb"],
@@ -238,9 +282,10 @@ def _small_stats(st: dict) -> dict:
 def _print_summary(s: dict) -> None:
     click.echo(f"  {'policy':28} {'action error (norm. MSE)':>26} {'gripper accuracy':>18}")
     for label, key in (
-        ("curated (aligned gripper)", "curated"),
-        ("unaligned gripper", "unaligned"),
-        ("learned + QA-filtered", "learned"),
+        ("good datasets, aligned", "curated"),
+        ("good datasets, unaligned", "unaligned"),
+        ("with bad, size-balanced", "balanced"),
+        ("with bad, learned + QA", "learned"),
         ("mean action", "mean_action"),
     ):
         if key not in s:

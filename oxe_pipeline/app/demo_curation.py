@@ -28,16 +28,8 @@ BAD_DATASET = "jaco_play"
 BAD_SIZE = 10.0  # episodes, against each good dataset's
 PLANTED = {"duplicate": 0.15, "idle": 0.15}  # shares of its episodes; the rest random actions
 QA_FILTERS = ["duplicate", "idle"]
-# reference and proxy steps of octo-mini, the smallest real size, at batch 16. Measured on the
-# demo's mixture with the bad dataset 3x a good one and noise over each episode's own range:
-# dummy 300 + 150 steps gave the bad dataset 16% but starved a good one (fractal 5.8%: a
-# reference that weak cannot tell hard-but-learnable data from noise); dummy 1000 + 500 gave
-# the bad one 24%; octo-mini 300 + 150 bad 16%, fractal 10%; octo-mini 800 + 400 (about 90 s
-# of training) bad 9%, the good ones 27-32% each. With the bad dataset 5x and noise over the
-# world's range, 800 + 400: bad 8.6%, but fractal 18.4% against bridge's 36.7% (the learned
-# runs' worst dataset in 6 of 8); 800 + 800 evens the good ones out (23-34%), bad 14%. With the
-# bad dataset 10x, 800 + 800 (about 100 s): bad 15.4% (0.24x its 64% after QA), good 25-31%.
-LEARN_MODEL, LEARN_STEPS = "octo-mini", (800, 800)
+# `oxe mix learn` runs with the training runs' model and DEMO_LEARN_STEPS (demo_state) reference
+# + proxy steps; the settings tried before and what they gave are in docs/demo_runs.md.
 
 
 def generate_bad(run: DemoRun) -> None:
@@ -106,9 +98,9 @@ def learn(run: DemoRun, stream: dict[str, Any]) -> None:
         f.write(
             text + "\n[filters]\nexclude_qa = [" + ", ".join(f'"{x}"' for x in QA_FILTERS) + "]\n"
         )
-    ref_steps, proxy_steps = LEARN_STEPS if run.steps is None else (run.steps, run.steps)
+    ref_steps, proxy_steps = run.learn_steps
     cfg = RemixConfig(
-        model="dummy" if run.model == "dummy" else LEARN_MODEL,  # dummy: the short test demo
+        model=run.model,  # the training runs' own model
         reference_steps=ref_steps,
         proxy_steps=proxy_steps,
         batch_size=run.batch_size,
@@ -122,7 +114,7 @@ def learn(run: DemoRun, stream: dict[str, Any]) -> None:
     run.manifests["learned"] = os.path.join(run.out_dir, "manifest_learned.json")
     manifest.write_manifest(m, run.manifests["learned"])
     bad = next(d for d in m["datasets"] if d["name"] == BAD_DATASET)
-    balanced = manifest.load_manifest(run.manifests["curated"], verify=False)
+    balanced = manifest.load_manifest(run.manifests["balanced"], verify=False)
     run.results["qa"]["balanced_share"] = next(
         d["weight"] for d in balanced["datasets"] if d["name"] == BAD_DATASET
     )

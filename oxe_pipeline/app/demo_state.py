@@ -13,6 +13,11 @@ import click
 from mixtures.resolve import find_in_data_dir
 
 DEMO_DATASETS = ("bridge_dataset", "fractal20220817_data", "taco_play")
+# what the demo's training runs compute (app/demo_train.py says why): fixed, never by a clock
+DEMO_MODEL = "octo-micro"
+DEMO_STEPS = 1000
+# `oxe mix learn`'s reference and proxy steps in the demo (app/demo_curation.py says why)
+DEMO_LEARN_STEPS = (800, 800)
 DIRS = ("raw", "raw_eval", "std", "std_unaligned", "std_eval", "runs", "plots")
 
 
@@ -29,6 +34,7 @@ class DemoRun:
     seeds: tuple[int, ...]
     image_size: int
     batch_size: int
+    learn_steps: tuple[int, int]
     t_start: float = dataclasses.field(default_factory=time.time)
     # the numbers results.json and report.md are written from
     results: dict[str, Any] = dataclasses.field(
@@ -45,11 +51,6 @@ class DemoRun:
     bad_truth: dict = dataclasses.field(default_factory=dict)  # generate: planted defects
 
     @property
-    def deadline(self) -> float:
-        """When the time budget runs out (time.time() seconds)."""
-        return self.t_start + self.minutes * 60
-
-    @property
     def size(self) -> tuple[int, int]:
         """The primary camera's size."""
         return (self.image_size, self.image_size)
@@ -58,6 +59,11 @@ class DemoRun:
     def wrist(self) -> tuple[int, int]:
         """The wrist camera's size: half the primary's."""
         return (self.image_size // 2, self.image_size // 2)
+
+    @property
+    def good_mix_file(self) -> str:
+        """The good datasets' mixture (the gripper-alignment ablation's)."""
+        return os.path.join(self.out_dir, "demo_good_mixture.toml")
 
     def dir(self, key: str) -> str:
         """OUT_DIR/KEY, one of DIRS."""

@@ -19,40 +19,49 @@ from octo_train.policy import OctoPolicy
 from octo_train.text import text_encoder
 from octo_train.train import Learner, prepare, spec_from_manifest, train
 from oxe_pipeline.app import demo_report
-from oxe_pipeline.app.demo_state import DEMO_DATASETS, DemoRun, say
+from oxe_pipeline.app.demo_state import DEMO_DATASETS, DemoRun, say  # DEMO_MODEL, DEMO_STEPS
 from oxe_pipeline.stream import Stream
 from oxe_pipeline.stream.manifest import load_manifest
 
-# Steps a model needs on this scene to read the images (measured here at batch 16 with 16 noise
-# draws per sample: octo-mini ~90% gripper accuracy after 1000 steps, octo-tiny ~97% after 1200).
-STEPS_NEEDED = {"octo-tiny": 1200, "octo-mini": 1000, "dummy": 1000}
+# What every training run of the demo computes, fixed here (and the model and steps in
+# demo_state) and never by a clock, so the same seeds give the same numbers on any machine;
+# only the timings differ. Chosen on the demo's world (synth/scene.py) on a 2-core CPU without
+# tcmalloc: octo-micro at 64x64, batch 16, 16 noise draws, peak rate 2e-3 with a cosine decay
+# learns x, y, z, yaw and the gripper of the good datasets within 1000 steps (held-out error
+# about a third of the mean action's; the rsqrt decay from 1e-3: 0.28 against 0.24).
+LEARNING_RATE = 2e-3
+LR_SCHEDULE = "cosine"
 DIFFUSION_SAMPLES = 16
-PROBE_STEPS = 9  # timed steps of the probe (the median: one slow spell does not set the plan)
-# a real run's step over the probe's (the stream, logging, validation): measured 1.1-1.33
-PROBE_OVERHEAD = 1.2
+PROBE_STEPS = 9  # timed steps of the speed probe (the median: one slow spell does not set it)
+# a real run's step over the probe's (the stream, logging, validation, compiling): measured
+PROBE_OVERHEAD = 1.25
+EVAL_SECONDS = 8  # evaluating one run on the held-out episodes, measured 5-7 s
 METRICS = ("action_mse", "gripper_accuracy")
-KINDS = ("curated", "unaligned", "learned")  # size-balanced; gripper alignment off; Re-Mix + QA
-# trained with every seed; the unaligned comparison (a gripper-accuracy gap far larger than the
-# seeds' spread) runs with the first seed only, so that the others get more steps each
-EVERY_SEED = ("curated", "learned")
+MOVING_DIMS = ("x", "y", "z", "yaw")  # the demo world's roll and pitch never move
+# the gripper-alignment ablation on the good datasets alone (curated: aligned, unaligned: the
+# debugging option), then Octo's size-balanced recipe and the learned + QA-filtered weights on
+# the mixture with the bad dataset; every kind with every seed, the same steps
+KINDS = ("curated", "unaligned", "balanced", "learned")
 
 
 def planned_runs(seeds) -> list[tuple[str, int]]:
-    """The (mixture kind, seed) runs in training order: curated and learned for every seed, the
-    unaligned mixture for the first one."""
-    return [(k, s) for s in seeds for k in KINDS if k in EVERY_SEED or s == seeds[0]]
+    """The (mixture kind, seed) runs in training order: every kind with every seed."""
+    return [(k, s) for s in seeds for k in KINDS]
 
 
 def train_policies(run: DemoRun) -> None:
-    """6/7: choose the model and steps, then train each (mixture, seed) run; plot the losses."""
+    """6/7: the model and steps from the configuration, a speed probe that says before training
+    whether this machine will finish within the time limit, then every (mixture, seed) run."""
     seeds = run.seeds
     say(
-        f"6/7 train on the CPU: curated and learned mixtures, seeds {', '.join(map(str, seeds))}; "
-        f"unaligned, seed {seeds[0]}"
+        f"6/7 train on the CPU: good datasets aligned and unaligned, the mixture with "
+        f"{run.results['qa']['bad_dataset']} size-balanced and learned + QA; seeds "
+        f"{', '.join(map(str, seeds))}"
     )
     run.runs = planned_runs(seeds)
+    run.results["seeds"] = list(seeds)
     overrides = {"diffusion_samples": DIFFUSION_SAMPLES}
-    model, steps = _choose(run, overrides)
+    model, steps = _plan(run, overrides)
     for kind, seed in run.runs:
         run_dir = os.path.join(run.dir("runs"), f"{kind}_seed{seed}")
         shutil.rmtree(run_dir, ignore_errors=True)
@@ -61,7 +70,7 @@ def train_policies(run: DemoRun) -> None:
             run_dir,
             model=model,
             model_overrides=overrides,
-            train_cfg=_train_config(steps, run.batch_size, seed),
+            train_cfg=train_config(steps, run.batch_size, seed),
             stream_overrides={"seed": seed},
         )
         run.run_dirs[(kind, seed)] = run_dir
@@ -75,19 +84,14 @@ def train_policies(run: DemoRun) -> None:
     run.lap("train")
 
 
-def _choose(run: DemoRun, overrides: dict) -> tuple[str, int]:
-    """The model and steps per run, recorded in results["choice"] and printed."""
-    # evaluation and the report (measured: 51-55 s after 5 runs) and a margin
-    reserve = 60 + 20 * len(run.runs)
-    model, steps, why = choose_model(
-        run.model,
-        run.steps,
-        run.manifests["curated"],
-        run.batch_size,
-        overrides,
-        len(run.runs),
-        run.deadline - time.time() - reserve,
-    )
+def _plan(run: DemoRun, overrides: dict) -> tuple[str, int]:
+    """The model and steps per run (the configuration's, or the command line's), recorded in
+    results["choice"] with the probe's estimate of the time left; warns before training when
+    the estimate passes the time limit."""
+    model, steps = run.model, run.steps
+    per_step = time_a_step(run.manifests["curated"], model, run.batch_size, overrides)
+    left = estimate_seconds(len(run.runs), steps, per_step)
+    finish = time.time() - run.t_start + left
     size, wrist, batch = run.size, run.wrist, run.batch_size
     run.results["choice"] = {
         "model": model,
@@ -96,20 +100,44 @@ def _choose(run: DemoRun, overrides: dict) -> tuple[str, int]:
         "batch_size": batch,
         "steps": steps,
         "runs": len(run.runs),
-        "why": why,
+        "learning_rate": LEARNING_RATE,
+        "lr_schedule": LR_SCHEDULE,
+        "diffusion_samples": DIFFUSION_SAMPLES,
+        "probe_s_per_step": per_step,
+        "estimated_minutes": finish / 60,
+        "limit_minutes": run.minutes,
     }
     click.echo(
-        f"  chosen: {model}, primary {size[0]}x{size[1]}, wrist {wrist[0]}x{wrist[1]}, batch {batch}, {steps} steps per run"
+        f"  {model}, primary {size[0]}x{size[1]}, wrist {wrist[0]}x{wrist[1]}, batch {batch}, "
+        f"{steps} steps per run, {len(run.runs)} runs (fixed by the configuration)"
     )
-    click.echo(f"  why: {why}")
+    click.echo(
+        f"  this machine: {per_step:.3f} s a step, so about {left / 60:.1f} min of training and "
+        f"evaluation; the demo ends at about {finish / 60:.1f} min"
+    )
+    if finish > run.minutes * 60:
+        click.secho(
+            f"  warning: this machine is slower than the demo was sized for: about "
+            f"{finish / 60:.1f} min in all, past the {run.minutes:g}-minute limit. The steps are "
+            "fixed, so the numbers will be the same as on a faster machine, only later.",
+            fg="yellow",
+        )
     return model, steps
 
 
-def _train_config(steps: int, batch_size: int, seed: int) -> TrainConfig:
+def estimate_seconds(runs: int, steps: int, per_step: float) -> float:
+    """Seconds of training and evaluation left for ``runs`` runs of ``steps`` steps at the
+    probe's ``per_step`` seconds, with the measured overheads and the report's minute."""
+    return runs * (steps * per_step + EVAL_SECONDS) + 20
+
+
+def train_config(steps: int, batch_size: int, seed: int) -> TrainConfig:
+    """One demo run's optimisation and bookkeeping: everything but the seed is the demo's."""
     return TrainConfig(
         steps=steps,
         batch_size=batch_size,
-        learning_rate=1e-3,
+        learning_rate=LEARNING_RATE,
+        lr_schedule=LR_SCHEDULE,
         warmup_steps=max(10, steps // 10),
         eval_every=max(10, steps // 5),
         eval_batches=2,
@@ -136,28 +164,6 @@ def evaluate(run: DemoRun) -> None:
     run.results["evaluation"] = {**scores, "mean_action": baseline}
     run.results["summary"] = summarize(scores, baseline)
     demo_report.plot_eval(run.results["summary"], run.plot("evaluation.png"))
-
-
-def choose_model(
-    model, steps, manifest_path, batch, overrides, runs, budget_s
-) -> tuple[str, int, str]:
-    """(model, steps per run, the reason) for the training budget: octo-tiny when the steps it
-    needs fit, else octo-mini, whose steps are then fitted to the budget."""
-    if model != "auto" and steps is not None:
-        return model, steps, "given on the command line"
-    candidates = [model] if model != "auto" else ["octo-tiny", "octo-mini"]
-    notes = []
-    for name in candidates:
-        per_step = time_a_step(manifest_path, name, batch, overrides)
-        fit = int(max(budget_s, 60) / runs / per_step)
-        need = STEPS_NEEDED.get(name, 1000)
-        notes.append(
-            f"{name} takes {per_step:.2f} s per step here, so {fit} steps per run fit and it needs about {need}"
-        )
-        if fit >= need or name == candidates[-1]:
-            chosen = steps or max(20, min(fit, 2 * need))  # more steps, firmer comparisons
-            return name, chosen, "; ".join(notes) + f": {name}, {chosen} steps"
-    raise AssertionError("unreachable")
 
 
 def time_a_step(
@@ -188,17 +194,55 @@ def time_a_step(
 
 
 def summarize(scores: dict[str, list], baseline: dict) -> dict[str, Any]:
-    """Mean and spread across seeds per policy and metric, the baseline alike, and the verdict."""
+    """Mean and spread across seeds per policy and metric, the baseline alike, and the three
+    headline verdicts (``verdicts``: trained beats the mean action, aligned beats unaligned on
+    the gripper, learned + QA beats size-balanced), each with its effect and spread."""
     out: dict[str, Any] = {kind: _over_seeds(runs) for kind, runs in scores.items()}
     out["mean_action"] = {
         **{m: {"mean": baseline[m], "spread": 0.0, "values": [baseline[m]]} for m in METRICS},
         "per_dim": baseline["per_dim"],
         "datasets": {n: {m: v[m] for m in METRICS} for n, v in baseline["datasets"].items()},
     }
-    out["verdict"] = _verdict(out["curated"], out["unaligned"], out["mean_action"])
-    if "learned" in out:
-        out["learned_verdict"] = learned_verdict(scores["learned"], scores["curated"])
+    out.update(_judge(scores, baseline))
+    seeds = len(scores["curated"])
+    if seeds >= 4:  # the verdicts of each pair of seeds, in order: how often they hold
+        out["pairs"] = [
+            {"runs": [i, i + 1], **_judge({k: v[i : i + 2] for k, v in scores.items()}, baseline)}
+            for i in range(0, seeds - 1, 2)
+        ]
     return out
+
+
+def _judge(scores: dict[str, list], baseline: dict) -> dict[str, Any]:
+    """The three headline verdicts over these seeds' scores, with their effects and spreads."""
+    verdict = _verdict(scores["curated"], scores["unaligned"], baseline)
+    learned = learned_verdict(scores["learned"], scores["balanced"])
+    return {
+        "verdict": verdict,
+        "learned_verdict": learned,
+        "verdicts": {
+            "trained_beats_mean_action": verdict["beats_mean_action"],
+            "aligned_beats_unaligned_on_gripper": verdict["gripper"]["better"],
+            "learned_beats_balanced": learned["better"],
+        },
+    }
+
+
+def gap(better: list[float], worse: list[float]) -> dict[str, Any]:
+    """How far the seeds' ``better`` values lie below the ``worse`` ones: the gap between their
+    means, the larger of their spreads (max - min), and "better" when the gap exceeds it."""
+    a = {"mean": float(np.mean(better)), "spread": float(np.ptp(better)), "values": better}
+    b = {"mean": float(np.mean(worse)), "spread": float(np.ptp(worse)), "values": worse}
+    g = b["mean"] - a["mean"]
+    spread = max(a["spread"], b["spread"])
+    return {
+        "better_side": a,
+        "worse_side": b,
+        "gap": g,
+        "spread": spread,
+        "better": bool(g > spread),
+        "apart": bool(max(better) < min(worse)),
+    }
 
 
 def learned_verdict(learned: list[dict], balanced: list[dict]) -> dict[str, Any]:
@@ -208,23 +252,19 @@ def learned_verdict(learned: list[dict], balanced: list[dict]) -> dict[str, Any]
     the spread across seeds"), "apart" when every learned seed is below every balanced one
     (the seeds' ranges do not overlap: the gap exceeds the mean of the two spreads)."""
 
-    def stat(runs: list[dict], worst: bool) -> dict[str, float]:
-        values = [
+    def values(runs: list[dict], worst: bool) -> list[float]:
+        return [
             max(r["datasets"][n]["action_mse"] for n in r["datasets"]) if worst else r["action_mse"]
             for r in runs
         ]
-        return {"mean": float(np.mean(values)), "spread": float(np.ptp(values)), "values": values}
 
-    out = {}
+    out: dict[str, Any] = {}
     for key, worst in (("mean_error", False), ("worst_dataset_error", True)):
-        a, b = stat(learned, worst), stat(balanced, worst)
-        gap = b["mean"] - a["mean"]
+        g = gap(values(learned, worst), values(balanced, worst))
         out[key] = {
-            "learned": a,
-            "balanced": b,
-            "gap": gap,
-            "better": gap > max(a["spread"], b["spread"]),
-            "apart": max(a["values"]) < min(b["values"]),
+            "learned": g["better_side"],
+            "balanced": g["worse_side"],
+            **{k: g[k] for k in ("gap", "spread", "better", "apart")},
         }
     for verdict in ("better", "apart"):
         out[verdict] = out["mean_error"][verdict] and out["worst_dataset_error"][verdict]
@@ -247,21 +287,31 @@ def _over_seeds(runs: list[dict]) -> dict[str, Any]:
     out["per_dim"] = {
         d: float(np.mean([r["per_dim"][d] for r in runs])) for d in runs[0]["per_dim"]
     }
+    out["per_dim_spread"] = {
+        d: float(np.ptp([r["per_dim"][d] for r in runs])) for d in runs[0]["per_dim"]
+    }
     return out
 
 
-def _verdict(c: dict, u: dict, b: dict) -> dict[str, Any]:
-    spread_mse = max(c["action_mse"]["spread"], u["action_mse"]["spread"])
-    spread_acc = max(c["gripper_accuracy"]["spread"], u["gripper_accuracy"]["spread"])
+def _verdict(curated: list[dict], unaligned: list[dict], baseline: dict) -> dict[str, Any]:
+    """The gripper-alignment ablation on the good datasets: the curated (aligned) runs against
+    the mean action on action error (overall and per moving dimension) and against the
+    unaligned runs on gripper accuracy (higher is better, so compared as 1 - accuracy)."""
+    error = gap([r["action_mse"] for r in curated], [baseline["action_mse"]])
+    per_dim = {
+        d: gap([r["per_dim"][d] for r in curated], [baseline["per_dim"][d]]) for d in MOVING_DIMS
+    }
+    grip = gap(
+        [1 - r["gripper_accuracy"] for r in curated], [1 - r["gripper_accuracy"] for r in unaligned]
+    )
+    motion = gap([r["action_mse"] for r in curated], [r["action_mse"] for r in unaligned])
     return {
-        "beats_mean_action_on_error": c["action_mse"]["mean"] + spread_mse
-        < b["action_mse"]["mean"],
-        "beats_unaligned_on_gripper": c["gripper_accuracy"]["mean"] - spread_acc
-        > u["gripper_accuracy"]["mean"],
-        "beats_mean_action_on_gripper": c["gripper_accuracy"]["mean"] - spread_acc
-        > b["gripper_accuracy"]["mean"],
-        # alignment only touches the gripper, so the two trained runs should move alike
-        "motion_error_vs_unaligned": c["action_mse"]["mean"] - u["action_mse"]["mean"],
-        "motion_error_within_spread": abs(c["action_mse"]["mean"] - u["action_mse"]["mean"])
-        <= c["action_mse"]["spread"] + u["action_mse"]["spread"],
+        "error": error,
+        "per_dim": per_dim,
+        "beats_mean_action": error["better"] and all(v["better"] for v in per_dim.values()),
+        "gripper": grip,
+        # alignment only touches the gripper, so the two should move alike
+        "motion_error_vs_unaligned": -motion["gap"],
+        "motion_error_within_spread": abs(motion["gap"])
+        <= motion["better_side"]["spread"] + motion["worse_side"]["spread"],
     }

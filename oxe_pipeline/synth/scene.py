@@ -1,10 +1,14 @@
 """A tiny, learnable reach-and-grasp world that sample datasets are rendered from.
 
 Each episode: a table seen from above with a coloured block (and optionally distractor blocks);
-the instruction names it ("pick up the red block"). The end effector starts somewhere above the
-table, moves towards the block (translation), turns to the block's yaw (rotation), closes the
-gripper on arrival and lifts. So the expert action is a function of what the images show and what the instruction says,
-and a policy can learn it. Everything is in canonical units (metres, radians, gripper 1 = open);
+the instruction names it ("pick up the red block"). The end effector starts above the middle of
+the table, moves straight towards the block (translation), turning in step with its approach so
+it arrives at the block's yaw (rotation), closes the gripper on arrival and lifts. Blocks lie
+pointing at the robot's base, which stands off the table's edge at x = BASE_X, so a block's yaw
+is its bearing from the base. The table is lit unevenly (brighter along y, warmer along x), so
+a spot on it can be told from its colour alone, as a real table's texture would. So the expert
+action during the approach is a smooth function of where the block lies in the image, constant
+until the last steps, and a policy learns it in a few thousand samples on a CPU. Everything is in canonical units (metres, radians, gripper 1 = open);
 ``oxe_pipeline.samples`` writes it in each dataset's own raw conventions.
 """
 
@@ -25,6 +29,8 @@ COLOURS = {
 MAX_STEP = 0.05  # metres per step, translation
 YAW_STEP = 0.15  # radians per step, the gripper's turn towards the block's yaw
 TABLE = 0.5  # the blocks lie in [-TABLE, TABLE]^2
+BASE_X = -1.0  # the robot's base, off the table's edge: blocks point at it
+START_JITTER = 0.03  # the end effector starts within this of the table's middle (x, y)
 
 
 @dataclasses.dataclass
@@ -67,16 +73,15 @@ def make_episode(rng: np.random.Generator, length: int, distractors: int = 0) ->
     for i in range(1, n):
         while min(np.linalg.norm(xy[i] - xy[j]) for j in range(i)) < 0.3:
             xy[i] = rng.uniform(-TABLE * 0.8, TABLE * 0.8, size=2)
-    yaws = rng.uniform(-np.pi / 3, np.pi / 3, size=n)
+    yaws = np.arctan2(xy[:, 1], xy[:, 0] - BASE_X)  # each block points at the base
     blocks = [(str(names[i]), xy[i], float(yaws[i])) for i in range(n)]
     target = int(rng.integers(n))
     goal_xy, goal_yaw = xy[target], yaws[target]
 
     pose = np.zeros((length, 6))
     grip_cmd = np.ones(length)
-    angle, radius = rng.uniform(0, 2 * np.pi), rng.uniform(0.15, 0.4)
-    pose[0, :2] = goal_xy + radius * np.array([np.cos(angle), np.sin(angle)])
-    pose[0, 2] = rng.uniform(0.3, 0.45)
+    pose[0, :2] = rng.uniform(-START_JITTER, START_JITTER, size=2)
+    pose[0, 2] = rng.uniform(0.35, 0.45)
     grasped = False
     for t in range(length - 1):
         p = pose[t].copy()
@@ -92,10 +97,7 @@ def make_episode(rng: np.random.Generator, length: int, distractors: int = 0) ->
         else:
             step = np.array([0.0, 0.0, 0.03]) + rng.normal(0, 0.001, size=3)
         grip_cmd[t] = 0.0 if grasped else 1.0
-        yaw_step = np.clip(0.4 * (goal_yaw - p[5]), -YAW_STEP, YAW_STEP)
-        rot = np.array(
-            [0.0, 0.0, yaw_step]
-        )  # the gripper turns to the block's yaw; roll, pitch stay
+        rot = np.array([0.0, 0.0, _yaw_step(goal_yaw - p[5], step, to_goal, grasped)])
         pose[t + 1, :3] = p[:3] + step
         pose[t + 1, 3:] = p[3:] + rot
     grip_cmd[-1] = grip_cmd[-2] if length > 1 else 1.0
@@ -108,6 +110,17 @@ def make_episode(rng: np.random.Generator, length: int, distractors: int = 0) ->
     joints = np.cumsum(rng.normal(0, 0.02, size=(length, 7)), axis=0) + rng.uniform(-1, 1, size=7)
     instruction = f"pick up the {blocks[target][0]} block"
     return CanonicalEpisode(pose, action, gripper_state, joints, blocks, target, instruction)
+
+
+def _yaw_step(yaw_left: float, step: np.ndarray, to_goal: np.ndarray, grasped: bool) -> float:
+    """The turn of one step: the share of the yaw left that the step covers of the way left, so
+    the gripper arrives turned (a constant turn per step while the translation is); none once
+    it has grasped. Roll and pitch never move."""
+    dist = float(np.linalg.norm(to_goal))
+    if grasped or dist < 1e-9:
+        return 0.0
+    share = min(1.0, float(np.linalg.norm(step)) / dist)
+    return float(np.clip(yaw_left * share, -YAW_STEP, YAW_STEP))
 
 
 def action_bounds() -> tuple[np.ndarray, np.ndarray]:
@@ -136,7 +149,9 @@ def render(
     gx, gy = _grid(h, w)
     base = np.empty((h, w, 3), np.float32)
     base[:] = np.asarray(tint, np.float32)
-    base *= (0.85 + 0.15 * gy)[..., None]
+    base *= (0.85 + 0.15 * gy)[..., None]  # brighter along y
+    base[..., 0] += 50 * (gx - 0.5)  # warmer along x
+    base[..., 2] -= 50 * (gx - 0.5)
     frames = np.empty((episode.length, h, w, 3), np.uint8)
     for t in range(episode.length):
         img = base.copy()
