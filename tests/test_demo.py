@@ -19,6 +19,8 @@ def test_short_demo_end_to_end(tmp_path):
         "dummy",
         "--steps",
         "3",
+        "--learn-model",
+        "dummy",
         "--learn-steps",
         "3,2",
         "--episodes",
@@ -124,7 +126,9 @@ def test_a_fast_and_a_slow_machine_plan_the_same_steps(tmp_path, monkeypatch, ca
     plans = {}
     for label, per_step in (("fast", 0.001), ("slow", 5.0)):
         monkeypatch.setattr(demo_train, "time_a_step", lambda *a, per_step=per_step, **k: per_step)
-        run = DemoRun(str(tmp_path), 15.0, DEMO_MODEL, DEMO_STEPS, 40, 12, (0, 1), 64, 16, (8, 8))
+        run = DemoRun(
+            str(tmp_path), 15.0, DEMO_MODEL, DEMO_STEPS, 40, 12, (0, 1), 64, 16, "dummy", (8, 8)
+        )
         run.runs = demo_train.planned_runs(run.seeds)
         run.manifests["curated"] = "unused: the probe is replaced"
         plans[label] = (demo_train._plan(run, {}), run.results["choice"], capsys.readouterr().out)
@@ -147,3 +151,33 @@ def test_gap_is_better_only_beyond_the_larger_spread():
     assert close["better"]
     wide = gap([0.10, 0.50], [0.40])  # gap 0.10 against a spread of 0.40
     assert not wide["better"] and not wide["apart"]
+
+
+def _run(mse: float, grip: float) -> dict:
+    dims = {d: mse for d in ("x", "y", "z", "roll", "pitch", "yaw")}
+    per = {"action_mse": mse, "gripper_accuracy": grip}
+    return {**per, "per_dim": dims, "datasets": {"a": dict(per), "b": dict(per)}}
+
+
+def test_four_seeds_are_judged_in_pairs_and_the_report_counts_them():
+    from oxe_pipeline.app.demo_pairs import pairs_table
+    from oxe_pipeline.app.demo_train import summarize
+
+    scores = {
+        "curated": [_run(0.20, 0.97), _run(0.22, 0.96), _run(0.21, 0.97), _run(0.90, 0.97)],
+        "unaligned": [_run(0.21, 0.80) for _ in range(4)],
+        "balanced": [_run(0.60, 0.90) for _ in range(4)],
+        "learned": [_run(0.30, 0.95), _run(0.31, 0.95), _run(0.70, 0.95), _run(0.30, 0.95)],
+    }
+    baseline = _run(0.70, 0.55)
+    s = summarize(scores, baseline)
+    first, second = s["pairs"]
+    assert first["runs"] == [0, 1] and all(first["verdicts"].values())
+    # the second pair: one curated seed worse than the mean action, one learned seed worse
+    assert not second["verdicts"]["trained_beats_mean_action"]
+    assert second["verdicts"]["aligned_beats_unaligned_on_gripper"]
+    assert not second["verdicts"]["learned_beats_balanced"]
+    table = "\n".join(pairs_table(s["pairs"], [0, 1, 2, 3]))
+    assert "| 0, 1 |" in table and "| 2, 3 |" in table
+    assert "trained beats mean action 1 of 2" in table
+    assert "aligned beats unaligned on gripper 2 of 2" in table

@@ -10,7 +10,7 @@ import click
 
 from octo_train.config import SIZES
 from oxe_pipeline.app.cli_options import echo_json
-from oxe_pipeline.app.demo_state import DEMO_LEARN_STEPS, DEMO_MODEL, DEMO_STEPS
+from oxe_pipeline.app.demo_state import DEMO_LEARN_MODEL, DEMO_LEARN_STEPS, DEMO_MODEL, DEMO_STEPS
 
 
 @click.command()
@@ -135,6 +135,13 @@ _PARALLEL_KEYS = ("coordinator", "num_processes", "process_id", "shard_params", 
     help="Training steps per run.",
 )
 @click.option(
+    "--learn-model",
+    default=DEMO_LEARN_MODEL,
+    show_default=True,
+    type=click.Choice(list(SIZES)),
+    help="Model size of `oxe mix learn`'s reference and proxy runs.",
+)
+@click.option(
     "--learn-steps",
     default=",".join(map(str, DEMO_LEARN_STEPS)),
     show_default=True,
@@ -170,6 +177,7 @@ def demo(
     minutes,
     model,
     steps,
+    learn_model,
     learn_steps,
     episodes,
     eval_episodes,
@@ -185,6 +193,7 @@ def demo(
         minutes=minutes,
         model=model,
         steps=steps,
+        learn_model=learn_model,
         learn_steps=learn_steps,
         episodes=episodes,
         eval_episodes=eval_episodes,

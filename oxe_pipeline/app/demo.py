@@ -38,6 +38,7 @@ from oxe_pipeline.app import demo_curation, demo_report, inspection, plots
 from oxe_pipeline.app.demo_curation import BAD_DATASET
 from oxe_pipeline.app.demo_state import (
     DEMO_DATASETS,
+    DEMO_LEARN_MODEL,
     DEMO_LEARN_STEPS,
     DEMO_MODEL,
     DEMO_STEPS,
@@ -100,6 +101,7 @@ def run_demo(
     seeds: tuple[int, ...] = (0, 1),
     image_size: int = 64,
     batch_size: int = 16,
+    learn_model: str = DEMO_LEARN_MODEL,
     learn_steps: tuple[int, int] = DEMO_LEARN_STEPS,
 ) -> dict[str, Any]:
     """Run the demo into ``out_dir``; returns the report's numbers. Everything it computes is
@@ -114,6 +116,7 @@ def run_demo(
         seeds,
         image_size,
         batch_size,
+        learn_model,
         learn_steps,
     )
     for key in DIRS:

@@ -28,8 +28,8 @@ BAD_DATASET = "jaco_play"
 BAD_SIZE = 10.0  # episodes, against each good dataset's
 PLANTED = {"duplicate": 0.15, "idle": 0.15}  # shares of its episodes; the rest random actions
 QA_FILTERS = ["duplicate", "idle"]
-# `oxe mix learn` runs with the training runs' model and DEMO_LEARN_STEPS (demo_state) reference
-# + proxy steps; the settings tried before and what they gave are in docs/demo_runs.md.
+# `oxe mix learn` runs with DEMO_LEARN_MODEL and DEMO_LEARN_STEPS (demo_state); the settings
+# tried before and what they gave are in docs/demo_runs.md.
 
 
 def generate_bad(run: DemoRun) -> None:
@@ -100,7 +100,7 @@ def learn(run: DemoRun, stream: dict[str, Any]) -> None:
         )
     ref_steps, proxy_steps = run.learn_steps
     cfg = RemixConfig(
-        model=run.model,  # the training runs' own model
+        model=run.learn_model,
         reference_steps=ref_steps,
         proxy_steps=proxy_steps,
         batch_size=run.batch_size,

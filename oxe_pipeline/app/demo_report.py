@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from oxe_pipeline.app import demo_pairs
 from oxe_pipeline.app.plots import ACTION_LABELS
 from oxe_pipeline.core import figures
 from oxe_pipeline.io import rlds
@@ -145,7 +146,7 @@ def write_report(out_dir: str, r: dict[str, Any]) -> str:
     if "learned_verdict" in r["summary"]:
         lines += _curation_section(r)
     if "pairs" in r["summary"]:
-        lines += pairs_table(r["summary"]["pairs"], r["seeds"])
+        lines += demo_pairs.pairs_table(r["summary"]["pairs"], r["seeds"])
     if "real bridge_dataset" in r["statistics"]:
         lines += _real_bridge_section()
     path = os.path.join(out_dir, "report.md")
@@ -412,44 +413,6 @@ def _learned_vs_balanced(v: dict[str, Any], baseline: dict[str, Any]) -> list[st
         f"Every learned seed below every balanced seed, in the mean and for the worst dataset (the seeds' ranges apart): **{apart}**.",
         "",
     ]
-
-
-def pairs_table(pairs: list[dict[str, Any]], seeds: list[int]) -> list[str]:
-    """Each pair of seeds' three verdicts with their effects (gap, larger spread), and how many
-    pairs each verdict holds in: whether the demo's claims survive the choice of seeds."""
-    lines = [
-        "## The verdicts per pair of seeds",
-        "",
-        "Each row judges one pair of seeds alone, as the default demo does with its two. "
-        "Cells: gap between the means (larger of the two spreads); yes when the gap is the larger.",
-        "",
-        "| seeds | 1: error vs mean action | 1: worst moving dim | 2: gripper error, aligned vs unaligned "
-        "| 3: learned vs balanced, mean | 3: worst dataset | verdicts 1 / 2 / 3 |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    count = dict.fromkeys(pairs[0]["verdicts"], 0) if pairs else {}
-
-    def cell(g: dict[str, Any]) -> str:
-        return f"{g['gap']:+.3f} ({g['spread']:.3f})"
-
-    for p in pairs:
-        v, lv = p["verdict"], p["learned_verdict"]
-        dim, worst = min(v["per_dim"].items(), key=lambda kv: kv[1]["gap"] - kv[1]["spread"])
-        flags = " / ".join("yes" if x else "no" for x in p["verdicts"].values())
-        for k, x in p["verdicts"].items():
-            count[k] += bool(x)
-        lines.append(
-            f"| {seeds[p['runs'][0]]}, {seeds[p['runs'][1]]} | {cell(v['error'])} | {dim} {cell(worst)} | "
-            f"{cell(v['gripper'])} | {cell(lv['mean_error'])} | {cell(lv['worst_dataset_error'])} | {flags} |"
-        )
-    lines += [
-        "",
-        "Pairs in which each verdict holds: "
-        + ", ".join(f"{k.replace('_', ' ')} {n} of {len(pairs)}" for k, n in count.items())
-        + ".",
-        "",
-    ]
-    return lines
 
 
 def _real_bridge_section() -> list[str]:

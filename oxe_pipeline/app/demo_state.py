@@ -16,7 +16,9 @@ DEMO_DATASETS = ("bridge_dataset", "fractal20220817_data", "taco_play")
 # what the demo's training runs compute (app/demo_train.py says why): fixed, never by a clock
 DEMO_MODEL = "octo-micro"
 DEMO_STEPS = 1000
-# `oxe mix learn`'s reference and proxy steps in the demo (app/demo_curation.py says why)
+# `oxe mix learn`'s model and reference + proxy steps in the demo: octo-micro at 800 + 800 left
+# the bad dataset 36-39% (step size 0.2 or 1.0), octo-mini 17.8% (154 s against 75 s)
+DEMO_LEARN_MODEL = "octo-mini"
 DEMO_LEARN_STEPS = (800, 800)
 DIRS = ("raw", "raw_eval", "std", "std_unaligned", "std_eval", "runs", "plots")
 
@@ -34,6 +36,7 @@ class DemoRun:
     seeds: tuple[int, ...]
     image_size: int
     batch_size: int
+    learn_model: str
     learn_steps: tuple[int, int]
     t_start: float = dataclasses.field(default_factory=time.time)
     # the numbers results.json and report.md are written from
