@@ -42,3 +42,47 @@ def pairs_table(pairs: list[dict[str, Any]], seeds: list[int]) -> list[str]:
         "",
     ]
     return lines
+
+
+def merge_results(paths: list[str]) -> tuple[dict[str, list], dict, list[int]]:
+    """Several demo runs' results.json (the same configuration, other seeds) -> their per-seed
+    scores by kind, in seed order, the mean-action baseline and the seeds. Refuses runs whose
+    configuration or baseline differ: their pairs would not be comparable."""
+    import json
+
+    scores: dict[str, list] = {}
+    seeds: list[int] = []
+    first: dict[str, Any] | None = None
+    for path in paths:
+        with open(path) as f:
+            r = json.load(f)
+        fixed = {k: v for k, v in r["choice"].items() if k not in MAY_DIFFER}
+        if first is None:
+            first = {"choice": fixed, "baseline": r["evaluation"]["mean_action"]}
+        elif fixed != first["choice"] or r["evaluation"]["mean_action"] != first["baseline"]:
+            raise ValueError(f"{path}: another configuration than {paths[0]}'s")
+        seeds += r["seeds"]
+        for kind, runs in r["evaluation"].items():
+            if kind != "mean_action":
+                scores.setdefault(kind, []).extend(runs)
+    assert first is not None, "no results given"
+    return scores, first["baseline"], seeds
+
+
+# what may differ between runs that are merged: the number of runs and the timings
+MAY_DIFFER = ("runs", "probe_s_per_step", "estimated_minutes", "limit_minutes")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m oxe_pipeline.app.demo_pairs RESULTS.json [...]``: the per-pair verdict table
+    of one or more demo runs (e.g. ``oxe demo --seeds 2,3,4,5`` and the default's 0,1)."""
+    import sys
+
+    from oxe_pipeline.app.demo_train import summarize  # lazily: it loads JAX
+
+    scores, baseline, seeds = merge_results(list(argv if argv is not None else sys.argv[1:]))
+    print("\n".join(pairs_table(summarize(scores, baseline)["pairs"], seeds)))
+
+
+if __name__ == "__main__":
+    main()

@@ -34,7 +34,8 @@ LR_SCHEDULE = "cosine"
 DIFFUSION_SAMPLES = 16
 PROBE_STEPS = 9  # timed steps of the speed probe (the median: one slow spell does not set it)
 # a real run's step over the probe's (the stream, logging, validation, compiling): measured
-PROBE_OVERHEAD = 1.3  # measured 1.32 (49 s a run against the probe's 37 s)
+# 1.32 (49 s a run against the probe's 37 s)
+PROBE_OVERHEAD = 1.3
 EVAL_SECONDS = 11  # evaluating one run on the held-out episodes, measured 11 s
 METRICS = ("action_mse", "gripper_accuracy")
 MOVING_DIMS = ("x", "y", "z", "yaw")  # the demo world's roll and pitch never move

@@ -6,9 +6,10 @@ the table, moves straight towards the block (translation), turning in step with 
 it arrives at the block's yaw (rotation), closes the gripper on arrival and lifts. Blocks lie
 pointing at the robot's base, which stands off the table's edge at x = BASE_X, so a block's yaw
 is its bearing from the base. The table is lit unevenly (brighter along y, warmer along x), so
-a spot on it can be told from its colour alone, as a real table's texture would. So the expert
-action during the approach is a smooth function of where the block lies in the image, constant
-until the last steps, and a policy learns it in a few thousand samples on a CPU. Everything is in canonical units (metres, radians, gripper 1 = open);
+a spot on it can be told from its colour, as on a real table's texture. So the expert action
+during the approach is a smooth function of where the block lies in the image, constant until
+the last steps, and a small policy learns it within a thousand steps on a CPU. Everything is in
+canonical units (metres, radians, gripper 1 = open);
 ``oxe_pipeline.samples`` writes it in each dataset's own raw conventions.
 """
 
