@@ -19,6 +19,8 @@ def test_short_demo_end_to_end(tmp_path):
         "dummy",
         "--steps",
         "3",
+        "--curation-steps",
+        "4",
         "--learn-model",
         "dummy",
         "--learn-steps",
@@ -59,7 +61,11 @@ def test_short_demo_end_to_end(tmp_path):
         "batch_size": 4,
         "steps": 3,
     }
-    assert c["runs"] == 8 and results["seeds"] == [3, 5]
+    assert c["runs"] == 8 and c["curation_steps"] == 4 and results["seeds"] == [3, 5]
+    steps = {
+        r: json.loads((out / "runs" / r / "run.json").read_text())["train"]["steps"] for r in runs
+    }
+    assert steps == {r: 4 if r.startswith(("balanced", "learned")) else 3 for r in runs}
     learn = results["learned"]["config"]
     assert (learn["model"], learn["reference_steps"], learn["proxy_steps"]) == ("dummy", 3, 2)
     s = results["summary"]
@@ -127,14 +133,25 @@ def test_a_fast_and_a_slow_machine_plan_the_same_steps(tmp_path, monkeypatch, ca
     for label, per_step in (("fast", 0.001), ("slow", 5.0)):
         monkeypatch.setattr(demo_train, "time_a_step", lambda *a, per_step=per_step, **k: per_step)
         run = DemoRun(
-            str(tmp_path), 15.0, DEMO_MODEL, DEMO_STEPS, 40, 12, (0, 1), 64, 16, "dummy", (8, 8)
+            str(tmp_path),
+            15.0,
+            DEMO_MODEL,
+            DEMO_STEPS,
+            1500,
+            40,
+            12,
+            (0, 1),
+            64,
+            16,
+            "dummy",
+            (8, 8),
         )
         run.runs = demo_train.planned_runs(run.seeds)
         run.manifests["curated"] = "unused: the probe is replaced"
         plans[label] = (demo_train._plan(run, {}), run.results["choice"], capsys.readouterr().out)
     (fast, fast_choice, fast_out), (slow, slow_choice, slow_out) = plans["fast"], plans["slow"]
-    assert fast == slow == (DEMO_MODEL, DEMO_STEPS)
-    fixed = ("model", "steps", "runs", "batch_size", "learning_rate", "lr_schedule")
+    assert fast == slow == DEMO_MODEL
+    fixed = ("model", "steps", "curation_steps", "runs", "batch_size", "learning_rate")
     assert {k: fast_choice[k] for k in fixed} == {k: slow_choice[k] for k in fixed}
     assert slow_choice["estimated_minutes"] > 15 > fast_choice["estimated_minutes"]
     assert "warning" in slow_out and "past the 15-minute limit" in slow_out

@@ -10,7 +10,13 @@ import click
 
 from octo_train.config import SIZES
 from oxe_pipeline.app.cli_options import echo_json
-from oxe_pipeline.app.demo_state import DEMO_LEARN_MODEL, DEMO_LEARN_STEPS, DEMO_MODEL, DEMO_STEPS
+from oxe_pipeline.app.demo_state import (
+    DEMO_CURATION_STEPS,
+    DEMO_LEARN_MODEL,
+    DEMO_LEARN_STEPS,
+    DEMO_MODEL,
+    DEMO_STEPS,
+)
 
 
 @click.command()
@@ -132,7 +138,14 @@ _PARALLEL_KEYS = ("coordinator", "num_processes", "process_id", "shard_params", 
     type=click.IntRange(min=1),
     default=DEMO_STEPS,
     show_default=True,
-    help="Training steps per run.",
+    help="Training steps of the gripper-alignment ablation's runs (the good datasets).",
+)
+@click.option(
+    "--curation-steps",
+    type=click.IntRange(min=1),
+    default=DEMO_CURATION_STEPS,
+    show_default=True,
+    help="Training steps of the runs on the mixture with the bad dataset.",
 )
 @click.option(
     "--learn-model",
@@ -177,6 +190,7 @@ def demo(
     minutes,
     model,
     steps,
+    curation_steps,
     learn_model,
     learn_steps,
     episodes,
@@ -193,6 +207,7 @@ def demo(
         minutes=minutes,
         model=model,
         steps=steps,
+        curation_steps=curation_steps,
         learn_model=learn_model,
         learn_steps=learn_steps,
         episodes=episodes,

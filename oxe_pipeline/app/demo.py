@@ -37,6 +37,7 @@ from oxe_pipeline import convert, stats
 from oxe_pipeline.app import demo_curation, demo_report, inspection, plots
 from oxe_pipeline.app.demo_curation import BAD_DATASET
 from oxe_pipeline.app.demo_state import (
+    DEMO_CURATION_STEPS,
     DEMO_DATASETS,
     DEMO_LEARN_MODEL,
     DEMO_LEARN_STEPS,
@@ -96,6 +97,7 @@ def run_demo(
     minutes: float = 15.0,
     model: str = DEMO_MODEL,
     steps: int = DEMO_STEPS,
+    curation_steps: int = DEMO_CURATION_STEPS,
     episodes: int = 40,
     eval_episodes: int = 12,
     seeds: tuple[int, ...] = (0, 1),
@@ -111,6 +113,7 @@ def run_demo(
         minutes,
         model,
         steps,
+        curation_steps,
         episodes,
         eval_episodes,
         seeds,

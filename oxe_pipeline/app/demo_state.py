@@ -15,7 +15,8 @@ from mixtures.resolve import find_in_data_dir
 DEMO_DATASETS = ("bridge_dataset", "fractal20220817_data", "taco_play")
 # what the demo's training runs compute (app/demo_train.py says why): fixed, never by a clock
 DEMO_MODEL = "octo-micro"
-DEMO_STEPS = 1000
+DEMO_STEPS = 1000  # the gripper-alignment ablation's, on the good datasets
+DEMO_CURATION_STEPS = 1500  # on the mixture with the bad dataset (demo_train says why)
 # `oxe mix learn`'s model and reference + proxy steps in the demo: octo-micro at 800 + 800 left
 # the bad dataset 36-39% (step size 0.2 or 1.0), octo-mini 17.8% (154 s against 75 s)
 DEMO_LEARN_MODEL = "octo-mini"
@@ -30,7 +31,8 @@ class DemoRun:
     out_dir: str
     minutes: float
     model: str
-    steps: int | None
+    steps: int
+    curation_steps: int
     episodes: int
     eval_episodes: int
     seeds: tuple[int, ...]

@@ -1,5 +1,6 @@
-"""The demo's steps 5 and 6: train Octo policies on the curated and unaligned mixtures (the
-model and steps chosen to fit the time budget), then evaluate them on held-out episodes against
+"""The demo's steps 6 and 7: train Octo policies (the model and steps fixed by the demo's
+configuration) on the good datasets aligned and unaligned and on the mixture with the bad
+dataset size-balanced and learned + QA-filtered, then evaluate them on held-out episodes against
 a mean-action baseline. Importing this module loads JAX (octo_train.model)."""
 
 from __future__ import annotations
@@ -41,8 +42,12 @@ METRICS = ("action_mse", "gripper_accuracy")
 MOVING_DIMS = ("x", "y", "z", "yaw")  # the demo world's roll and pitch never move
 # the gripper-alignment ablation on the good datasets alone (curated: aligned, unaligned: the
 # debugging option), then Octo's size-balanced recipe and the learned + QA-filtered weights on
-# the mixture with the bad dataset; every kind with every seed, the same steps
+# the mixture with the bad dataset; every kind with every seed. The curation comparison trains
+# longer: on the mixture with the bad dataset a policy learns where to move later (measured,
+# learned + QA seed 0: x, y, yaw 0.81, 0.67, 0.57 at step 1000 of 2000, 0.28, 0.19, 0.17 at
+# 1500; size-balanced 1.20, 1.57, 1.62 and 0.89, 0.89, 0.83)
 KINDS = ("curated", "unaligned", "balanced", "learned")
+CURATION = ("balanced", "learned")
 
 
 def planned_runs(seeds) -> list[tuple[str, int]]:
@@ -62,7 +67,7 @@ def train_policies(run: DemoRun) -> None:
     run.runs = planned_runs(seeds)
     run.results["seeds"] = list(seeds)
     overrides = {"diffusion_samples": DIFFUSION_SAMPLES}
-    model, steps = _plan(run, overrides)
+    model = _plan(run, overrides)
     for kind, seed in run.runs:
         run_dir = os.path.join(run.dir("runs"), f"{kind}_seed{seed}")
         shutil.rmtree(run_dir, ignore_errors=True)
@@ -71,7 +76,7 @@ def train_policies(run: DemoRun) -> None:
             run_dir,
             model=model,
             model_overrides=overrides,
-            train_cfg=train_config(steps, run.batch_size, seed),
+            train_cfg=train_config(steps_of(run, kind), run.batch_size, seed),
             stream_overrides={"seed": seed},
         )
         run.run_dirs[(kind, seed)] = run_dir
@@ -85,13 +90,18 @@ def train_policies(run: DemoRun) -> None:
     run.lap("train")
 
 
-def _plan(run: DemoRun, overrides: dict) -> tuple[str, int]:
-    """The model and steps per run (the configuration's, or the command line's), recorded in
-    results["choice"] with the probe's estimate of the time left; warns before training when
-    the estimate passes the time limit."""
+def steps_of(run: DemoRun, kind: str) -> int:
+    """A run's training steps: the curation comparison's, or the ablation's."""
+    return run.curation_steps if kind in CURATION else run.steps
+
+
+def _plan(run: DemoRun, overrides: dict) -> str:
+    """The model (the configuration's, or the command line's), recorded in results["choice"]
+    with the steps and the probe's estimate of the time left; warns before training when the
+    estimate passes the time limit."""
     model, steps = run.model, run.steps
     per_step = time_a_step(run.manifests["curated"], model, run.batch_size, overrides)
-    left = estimate_seconds(len(run.runs), steps, per_step)
+    left = estimate_seconds([steps_of(run, k) for k, _ in run.runs], per_step)
     finish = time.time() - run.t_start + left
     size, wrist, batch = run.size, run.wrist, run.batch_size
     run.results["choice"] = {
@@ -100,6 +110,7 @@ def _plan(run: DemoRun, overrides: dict) -> tuple[str, int]:
         "wrist_size": list(wrist),
         "batch_size": batch,
         "steps": steps,
+        "curation_steps": run.curation_steps,
         "runs": len(run.runs),
         "learning_rate": LEARNING_RATE,
         "lr_schedule": LR_SCHEDULE,
@@ -110,7 +121,8 @@ def _plan(run: DemoRun, overrides: dict) -> tuple[str, int]:
     }
     click.echo(
         f"  {model}, primary {size[0]}x{size[1]}, wrist {wrist[0]}x{wrist[1]}, batch {batch}, "
-        f"{steps} steps per run, {len(run.runs)} runs (fixed by the configuration)"
+        f"{steps} steps a run ({run.curation_steps} on the mixture with the bad dataset), "
+        f"{len(run.runs)} runs (fixed by the configuration)"
     )
     click.echo(
         f"  this machine: {per_step:.3f} s a step, so about {left / 60:.1f} min of training and "
@@ -123,13 +135,13 @@ def _plan(run: DemoRun, overrides: dict) -> tuple[str, int]:
             "fixed, so the numbers will be the same as on a faster machine, only later.",
             fg="yellow",
         )
-    return model, steps
+    return model
 
 
-def estimate_seconds(runs: int, steps: int, per_step: float) -> float:
-    """Seconds of training and evaluation left for ``runs`` runs of ``steps`` steps at the
-    probe's ``per_step`` seconds, with the measured overheads and the report's minute."""
-    return runs * (steps * per_step + EVAL_SECONDS) + 20
+def estimate_seconds(steps: list[int], per_step: float) -> float:
+    """Seconds of training and evaluation left for runs of these ``steps`` at the probe's
+    ``per_step`` seconds, with the measured overheads and the report's seconds."""
+    return sum(n * per_step + EVAL_SECONDS for n in steps) + 20
 
 
 def train_config(steps: int, batch_size: int, seed: int) -> TrainConfig:
