@@ -132,6 +132,10 @@ def raw_bridge_many(tmp_path_factory) -> str:
         str(tmp_path_factory.mktemp("raw_many")),
         episodes={"train": 30},
         length=(5, 8),
+        # seed 1: none of its 30 shards ends in a carriage return, which gcp-storage-emulator
+        # drops from a simple upload's last byte (pipe_file(b"abc\r") stores 3 bytes); with
+        # seed 0 shard 19 does, and the conversion rightly refuses the shortened object
+        seed=1,
     )
 
 

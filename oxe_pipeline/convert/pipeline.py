@@ -30,7 +30,7 @@ from oxe_pipeline.convert.finalize import FinishedRun, finalize
 from oxe_pipeline.convert.options import ConvertOptions, output_layout, run_fingerprint
 from oxe_pipeline.convert.progress import StagingProgress
 from oxe_pipeline.convert.units import WorkUnit, load_marker, plan_units
-from oxe_pipeline.core import schema
+from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import OutputError, SpecError
 from oxe_pipeline.io import rlds
 from standardizers.spec import Standardizer
@@ -159,6 +159,7 @@ def _finished_markers(
     name: str, units: list[WorkUnit], staging_dir: str, fingerprint: str
 ) -> list[dict]:
     """The done marker of every unit, in plan order; OutputError if any is missing."""
+    files.forget_listings(staging_dir)  # the workers wrote them after this process last looked
     markers = [load_marker(staging_dir, u.shard_name(name), fingerprint) for u in units]
     missing = [u.shard_name(name) for u, m in zip(units, markers, strict=True) if m is None]
     if missing:

@@ -142,6 +142,14 @@ def exists(path: str) -> bool:
     return bool(_retrying("look up", path, lambda: fs.exists(p)))
 
 
+def forget_listings(path: str) -> None:
+    """Drop this process's cached listings of an object-store prefix, so the next look-ups see
+    what other processes (pipeline workers) wrote there since; nothing for a local path."""
+    if is_url(path):
+        fs, p = _filesystem(path)
+        fs.invalidate_cache(p)
+
+
 def isdir(path: str) -> bool:
     """True for a local folder, or a prefix that holds objects."""
     if not is_url(path):
