@@ -55,40 +55,30 @@ from standardizers import registry
 
 __all__ = ["DEMO_DATASETS", "GOOD_MIXTURE", "MIXTURE", "run_demo"]
 
+
+def _mixture_toml(name: str, description: str, datasets: list[str]) -> str:
+    """A size-balanced mixture file of the demo's datasets; an entry is a dataset's name, then
+    its settings on lines of their own (``"taco_play\ndiverse = true"``)."""
+    lines = [f'name = "{name}"', f'description = "{description}"', "balance = true"]
+    lines.append('rules = ["require_images", "require_eef_delta"]')
+    for entry in datasets:
+        dataset, *settings = entry.split("\n")
+        lines += ["", "[[datasets]]", f'name = "{dataset}"', *settings]
+    return "\n".join(lines) + "\n"
+
+
 # the gripper-alignment ablation's mixture: the good datasets alone
-GOOD_MIXTURE = """name = "demo_good"
-description = "The demo's three good OXE datasets with different conventions, size-balanced."
-balance = true
-rules = ["require_images", "require_eef_delta"]
-
-[[datasets]]
-name = "bridge_dataset"
-
-[[datasets]]
-name = "fractal20220817_data"
-
-[[datasets]]
-name = "taco_play"
-"""
-
-MIXTURE = """name = "demo"
-description = "Three OXE datasets with different conventions and a bad one (jaco_play: random actions, duplicates, idle stretches), size-balanced (Octo's recipe)."
-balance = true
-rules = ["require_images", "require_eef_delta"]
-
-[[datasets]]
-name = "bridge_dataset"
-
-[[datasets]]
-name = "fractal20220817_data"
-
-[[datasets]]
-name = "taco_play"
-diverse = true
-
-[[datasets]]
-name = "jaco_play"
-"""
+GOOD_MIXTURE = _mixture_toml(
+    "demo_good",
+    "The demo's three good OXE datasets with different conventions, size-balanced.",
+    ["bridge_dataset", "fractal20220817_data", "taco_play"],
+)
+MIXTURE = _mixture_toml(
+    "demo",
+    "Three OXE datasets with different conventions and a bad one (jaco_play: random actions, "
+    "duplicates, idle stretches), size-balanced (Octo's recipe).",
+    ["bridge_dataset", "fractal20220817_data", "taco_play\ndiverse = true", "jaco_play"],
+)
 
 
 def run_demo(
