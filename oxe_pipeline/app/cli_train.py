@@ -131,7 +131,7 @@ _PARALLEL_KEYS = ("coordinator", "num_processes", "process_id", "shard_params", 
     default=DEMO_MODEL,
     show_default=True,
     type=click.Choice(list(SIZES)),
-    help="Model size of every training run and of `oxe mix learn`.",
+    help="Model size of every training run (`oxe mix learn`'s: --learn-model).",
 )
 @click.option(
     "--steps",

@@ -277,16 +277,8 @@ def _small_stats(st: dict) -> dict:
 
 def _print_summary(s: dict) -> None:
     click.echo(f"  {'policy':28} {'action error (norm. MSE)':>26} {'gripper accuracy':>18}")
-    for label, key in (
-        ("good datasets, aligned", "curated"),
-        ("good datasets, unaligned", "unaligned"),
-        ("with bad, size-balanced", "balanced"),
-        ("with bad, learned + QA", "learned"),
-        ("mean action", "mean_action"),
-    ):
-        if key not in s:
-            continue
-        m, a = s[key]["action_mse"], s[key]["gripper_accuracy"]
+    for key in (*demo_report.POLICIES, "mean_action"):
+        label, m, a = demo_report.SHORT[key], s[key]["action_mse"], s[key]["gripper_accuracy"]
         click.echo(
             f"  {label:28} {m['mean']:>18.3f} +- {m['spread'] / 2:.3f} {a['mean']:>12.1%} +- {a['spread'] / 2:.1%}"
         )

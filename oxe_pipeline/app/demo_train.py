@@ -20,7 +20,7 @@ from octo_train.policy import OctoPolicy
 from octo_train.text import text_encoder
 from octo_train.train import Learner, prepare, spec_from_manifest, train
 from oxe_pipeline.app import demo_report
-from oxe_pipeline.app.demo_state import DEMO_DATASETS, DemoRun, say  # DEMO_MODEL, DEMO_STEPS
+from oxe_pipeline.app.demo_state import DEMO_DATASETS, DemoRun, say
 from oxe_pipeline.stream import Stream
 from oxe_pipeline.stream.manifest import load_manifest
 
@@ -46,7 +46,7 @@ MOVING_DIMS = ("x", "y", "z", "yaw")  # the demo world's roll and pitch never mo
 # longer: on the mixture with the bad dataset a policy learns where to move later (measured,
 # learned + QA seed 0: x, y, yaw 0.81, 0.67, 0.57 at step 1000 of 2000, 0.28, 0.19, 0.17 at
 # 1500; size-balanced 1.20, 1.57, 1.62 and 0.89, 0.89, 0.83)
-KINDS = ("curated", "unaligned", "balanced", "learned")
+KINDS = demo_report.POLICIES  # ("curated", "unaligned", "balanced", "learned")
 CURATION = ("balanced", "learned")
 
 
@@ -300,9 +300,6 @@ def _over_seeds(runs: list[dict]) -> dict[str, Any]:
     out["per_dim"] = {
         d: float(np.mean([r["per_dim"][d] for r in runs])) for d in runs[0]["per_dim"]
     }
-    out["per_dim_spread"] = {
-        d: float(np.ptp([r["per_dim"][d] for r in runs])) for d in runs[0]["per_dim"]
-    }
     return out
 
 
@@ -317,14 +314,14 @@ def _verdict(curated: list[dict], unaligned: list[dict], baseline: dict) -> dict
     grip = gap(
         [1 - r["gripper_accuracy"] for r in curated], [1 - r["gripper_accuracy"] for r in unaligned]
     )
-    motion = gap([r["action_mse"] for r in curated], [r["action_mse"] for r in unaligned])
+    c, u = [r["action_mse"] for r in curated], [r["action_mse"] for r in unaligned]
+    motion = float(np.mean(c) - np.mean(u))
     return {
         "error": error,
         "per_dim": per_dim,
         "beats_mean_action": error["better"] and all(v["better"] for v in per_dim.values()),
         "gripper": grip,
         # alignment only touches the gripper, so the two should move alike
-        "motion_error_vs_unaligned": -motion["gap"],
-        "motion_error_within_spread": abs(motion["gap"])
-        <= motion["better_side"]["spread"] + motion["worse_side"]["spread"],
+        "motion_error_vs_unaligned": motion,
+        "motion_error_within_spread": abs(motion) <= float(np.ptp(c) + np.ptp(u)),
     }
