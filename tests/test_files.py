@@ -4,10 +4,15 @@ name the object. (Against real object-store servers: tests/test_object_storage.p
 from __future__ import annotations
 
 import os
+import uuid
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from oxe_pipeline.core import files
+from oxe_pipeline.core.block_reader import BlockReader
 from oxe_pipeline.core.errors import StorageError
 
 
@@ -87,3 +92,42 @@ def test_lasting_and_permanent_errors_name_the_object(monkeypatch):
     missing = Flaky(99, FileNotFoundError("no such object"))
     with pytest.raises(StorageError, match="not found"):
         files._retrying("read", "gs://b/z", missing)
+
+
+# ------------------------------------------------------------------ block reads of objects
+
+OBJECT = bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8))
+
+
+@pytest.fixture(scope="module")
+def memory_object() -> str:
+    path = f"memory://blocks-{uuid.uuid4().hex[:8]}/object.bin"
+    files.write_bytes_atomically(path, OBJECT)
+    return path
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    block=st.integers(1, 700),
+    ahead=st.integers(0, 3),
+    ops=st.lists(st.tuples(st.integers(-10, 5200), st.integers(-1, 1500)), max_size=12),
+)
+def test_block_reads_give_the_objects_bytes_at_any_seek(memory_object, block, ahead, ops):
+    with BlockReader(memory_object, len(OBJECT), block_bytes=block, ahead=ahead) as f:
+        pos = 0
+        for seek, n in ops:
+            if seek >= 0:
+                pos = f.seek(seek)
+            want = OBJECT[pos:] if n < 0 else OBJECT[pos : pos + n]
+            assert f.read(n) == want
+            pos += len(want)
+            assert f.tell() == pos
+
+
+def test_a_scan_in_order_fetches_each_block_once(memory_object):
+    with files.open_read(memory_object) as f:
+        assert f.read() == OBJECT
+    with BlockReader(memory_object, len(OBJECT), block_bytes=512, ahead=3) as f:
+        while f.read(100):
+            pass
+        assert f.requests == -(-len(OBJECT) // 512)

@@ -33,8 +33,10 @@ from typing import IO, Any
 from oxe_pipeline.core.errors import StorageError
 
 URL_SCHEMES = ("gs", "gcs", "s3", "memory")
-RETRIES = 5  # attempts for a transient error (5xx, 429, a dropped connection), with backoff
-READ_AHEAD = 1 << 20  # bytes fetched past a remote read, for sequential scans
+# attempts for a transient error (5xx, 429, a dropped connection), with backoff, around the
+# client's own (gcsfs: 6 attempts, botocore: 5), so an object gets up to 3 x 6 tries;
+# OXE_STORAGE_RETRIES sets it (1: only the client's)
+RETRIES = 3
 
 
 def is_url(path: str) -> bool:
@@ -85,7 +87,8 @@ def _filesystem(path: str):
             options["token"] = "anon"
     key = (protocol, os.environ.get("STORAGE_EMULATOR_HOST"), os.environ.get("AWS_ENDPOINT_URL"))
     if key not in _FILESYSTEMS:
-        _FILESYSTEMS[key] = fsspec.filesystem(protocol, **options)
+        # our own cache, keyed by the endpoint: fsspec's would hand back a client of another one
+        _FILESYSTEMS[key] = fsspec.filesystem(protocol, skip_instance_cache=True, **options)
     return _FILESYSTEMS[key], path.split("://", 1)[1]
 
 
@@ -116,7 +119,8 @@ def _storage_error(exc: BaseException, what: str, path: str) -> StorageError:
 def _retrying(what: str, path: str, fn: Callable[[], Any]) -> Any:
     """Run ``fn`` (an object-store call on ``path``), retrying transient errors with backoff;
     any other error becomes a StorageError naming the object."""
-    for attempt in range(RETRIES):
+    retries = max(1, int(os.environ.get("OXE_STORAGE_RETRIES", RETRIES)))
+    for attempt in range(retries):
         try:
             return fn()
         except StorageError:
@@ -124,7 +128,7 @@ def _retrying(what: str, path: str, fn: Callable[[], Any]) -> Any:
         except FileExistsError:
             raise
         except Exception as exc:
-            if _is_transient(exc) and attempt < RETRIES - 1:
+            if _is_transient(exc) and attempt < retries - 1:
                 time.sleep(min(0.2 * 2**attempt, 5.0))
                 continue
             raise _storage_error(exc, what, path) from exc
@@ -241,13 +245,13 @@ def walk_datasets(path: str, marker: str) -> list[str]:
 
 
 def open_read(path: str) -> IO[bytes]:
-    """A binary file object for reading; remote reads fetch ``READ_AHEAD`` bytes ahead."""
+    """A binary file object for reading; an object is read in blocks of ranged requests, the
+    next ones fetched concurrently while it is read in order (``block_reader.py``)."""
     if not is_url(path):
         return open(path, "rb")  # noqa: SIM115 (the caller closes it)
-    fs, p = _filesystem(path)
-    return _retrying(
-        "open", path, lambda: fs.open(p, "rb", block_size=READ_AHEAD, cache_type="readahead")
-    )
+    from oxe_pipeline.core.block_reader import BlockReader
+
+    return BlockReader(path, size(path))
 
 
 def read_bytes(path: str) -> bytes:

@@ -22,6 +22,7 @@ from oxe_pipeline.core.errors import OxeError
 from oxe_pipeline.io import rlds, tfrecord
 from oxe_pipeline.stream import qa_masks, trajectory
 from oxe_pipeline.stream.manifest import StreamSettings
+from oxe_pipeline.stream.reads import EpisodeReads
 
 OPEN_FILES = 32  # shard files a stream keeps open at most (all its datasets together)
 
@@ -110,6 +111,15 @@ class EpisodeIndex:
     def __len__(self) -> int:
         return len(self.entries)
 
+    def record_bytes(self, i: int) -> int:
+        """The bytes of episode ``i``'s record."""
+        return self.entries[i][2]
+
+    @property
+    def remote(self) -> bool:
+        """Whether this dataset is in an object store."""
+        return files.is_url(self.path)
+
     def read(self, i: int) -> dict[str, dict[str, Any]]:
         """Episode ``i`` of this part, parsed (images still encoded): one ranged read of its
         record on an object store, a seek in an LRU-kept open file locally."""
@@ -149,8 +159,11 @@ class DatasetFrames:
         action_dim: int,
         proprio_dim: int,
         seed: int,
+        reads: EpisodeReads | None = None,
     ):
         self.index = index
+        # reads ahead of the epoch's order (object stores); without, each episode when needed
+        self.reads = reads or EpisodeReads(index.read, index.record_bytes, False, None, 0, 0)
         self.meta = meta
         self.id = dataset_id
         self.s = settings
@@ -175,9 +188,11 @@ class DatasetFrames:
                 self._order = self.rng.permutation(len(self.index))
                 self._order_used = 0
                 self.epoch += 1
-            episode = int(self._order[len(self._order) - 1 - self._order_used])
+            left = len(self._order) - self._order_used  # the order is used from its end
+            episode = int(self._order[left - 1])
             self._order_used += 1
-            self._frames = self.frames_of(self.index.read(episode), episode)
+            upcoming = self._order[max(0, left - 1 - self.reads.limit) : left - 1][::-1]
+            self._frames = self.frames_of(self.reads.get(episode, upcoming.tolist()), episode)
             self._episode, self._pos = episode, 0
             self._refs = tuple(f["ref"][2:] for f in self._frames)
         if self._frames is None:
@@ -202,6 +217,7 @@ class DatasetFrames:
         """Put a saved position back: the epoch's order is drawn again from its saved state;
         the ``pending`` references (t, goal, task) of ``episode`` are rebuilt when first needed
         (or set with ``set_pending_frames``)."""
+        self.reads.drop()
         if order_state is not None:
             self.rng.bit_generator.state = order_state
             self._order = self.rng.permutation(len(self.index))

@@ -18,7 +18,7 @@ import numpy as np
 
 from oxe_pipeline.core import schema
 from oxe_pipeline.core.errors import OxeError
-from oxe_pipeline.stream import frames, stream_state
+from oxe_pipeline.stream import frames, reads, stream_state
 from oxe_pipeline.stream.episodes import OPEN_FILES, DatasetFrames, EpisodeIndex, OpenFiles
 from oxe_pipeline.stream.manifest import StreamSettings
 
@@ -80,9 +80,24 @@ class SampleSource:
         self.indexes = [
             EpisodeIndex(d["path"], role, settings, self.files, d.get("qa")) for d in self.datasets
         ]
+        self.io = reads.io_pool(len(self.datasets), settings.reads_in_flight)
+        self.reads = [
+            reads.EpisodeReads(
+                ix.read,
+                ix.record_bytes,
+                ix.remote,
+                self.io,
+                settings.reads_in_flight,
+                settings.read_ahead_mb,
+            )
+            for ix in self.indexes
+        ]
+        dims = (manifest["action_dim"], manifest["proprio_dim"])
         self.sources = [
-            DatasetFrames(ix, d, i, settings, manifest["action_dim"], manifest["proprio_dim"], seed)
-            for i, (ix, d) in enumerate(zip(self.indexes, self.datasets, strict=True))
+            DatasetFrames(ix, d, i, settings, *dims, seed, reads=r)
+            for i, (ix, d, r) in enumerate(
+                zip(self.indexes, self.datasets, self.reads, strict=True)
+            )
         ]
         self.rng = np.random.default_rng([seed, 1])
         self.buffer = ShuffleBuffer(settings.shuffle_buffer, np.random.default_rng([seed, 2]))
@@ -203,5 +218,14 @@ class SampleSource:
         for i, frame in zip(slots, rebuilt[len(pending) :], strict=True):
             items[i] = frame
 
+    def read_stats(self) -> dict[str, dict[str, Any]]:
+        """Per dataset name: its reads so far (``reads.ReadStats.as_dict``)."""
+        return {
+            d["name"]: r.stats.as_dict() for d, r in zip(self.datasets, self.reads, strict=True)
+        }
+
     def close(self) -> None:
+        for r in self.reads:
+            r.drop()
+        self.io.shutdown(wait=True, cancel_futures=True)
         self.files.close()

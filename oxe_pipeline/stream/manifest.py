@@ -47,7 +47,9 @@ class StreamSettings:
     not named keeps its default size); augment: crop + jitter; image_format: "uint8"
     (like Octo's loader: the model scales to [-1, 1] on the accelerator, and the host moves a
     quarter of the bytes) or "float" ([-1, 1] here); batch_size; seed; workers: decode threads;
-    prefetch: batches ahead."""
+    prefetch: batches ahead; reads_in_flight, read_ahead_mb: per dataset in an object store,
+    the episodes read ahead of need and the MiB they may hold (``reads.py``; the defaults keep
+    8 requests of a cloud bucket's tens of milliseconds in flight)."""
 
     window: int = 2
     action_horizon: int = 4
@@ -67,6 +69,8 @@ class StreamSettings:
     seed: int = 0
     workers: int = 3
     prefetch: int = 4
+    reads_in_flight: int = 8
+    read_ahead_mb: float = 32.0
     train_split: str = "train"
     val_split: str = "val"
     holdout_fraction: float = 0.05

@@ -27,6 +27,7 @@ def sample_stream(
     manifest = load_manifest(manifest_path)
     counts: collections.Counter = collections.Counter()
     first = None
+    start = time.perf_counter()
     with Stream(manifest, role=role, **(overrides or {})) as stream:
         t0 = time.perf_counter()
         bar = tqdm(total=batches, desc="sample", unit="batch")
@@ -40,6 +41,8 @@ def sample_stream(
         bar.close()
         seconds = time.perf_counter() - t0
         settings = stream.settings
+        reads = stream.source.read_stats()
+    elapsed = time.perf_counter() - start
     n = sum(counts.values())
     report = {
         "batches": batches,
@@ -52,6 +55,12 @@ def sample_stream(
             {"name": d["name"], "target": d["weight"], "realized": counts[d["name"]] / n}
             for d in manifest["datasets"]
         ],
+        # per dataset: the storage's side (read latency, bytes/s over the whole run, and the
+        # seconds the stream waited on reads: large against the run's, storage is the limit)
+        "reads": {
+            name: {**r, "mb_per_s": r["bytes"] / (1 << 20) / elapsed, "run_s": elapsed}
+            for name, r in reads.items()
+        },
     }
     if grid:
         save_grid(first, grid)
@@ -67,6 +76,14 @@ def format_report(r: dict[str, Any]) -> str:
     lines.append(f"  {'dataset':48} {'target':>8} {'realized':>9}")
     for s in sorted(r["shares"], key=lambda s: -s["target"]):
         lines.append(f"  {s['name'][:48]:48} {s['target']:8.2%} {s['realized']:9.2%}")
+    reads = r.get("reads", {})
+    if reads:
+        lines.append(f"  {'reads':48} {'episodes':>8} {'MB/s':>7} {'mean ms':>8} {'waited s':>9}")
+        for name, x in reads.items():
+            lines.append(
+                f"  {name[:48]:48} {x['episodes']:8d} {x['mb_per_s']:7.1f} "
+                f"{x['mean_read_ms']:8.1f} {x['wait_s']:9.2f}"
+            )
     if r.get("grid"):
         lines.append(f"  grid: {r['grid']}")
     return "\n".join(lines)
