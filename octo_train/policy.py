@@ -12,6 +12,10 @@ statistics from the checkpoint (the gripper dimension stays absolute, 1 = open).
 
 from __future__ import annotations
 
+import collections
+import dataclasses
+import functools
+import json
 from typing import Any
 
 import numpy as np
@@ -24,6 +28,31 @@ from octo_train.run_dir import read_run
 from octo_train.text import text_encoder
 from oxe_pipeline.core import schema
 from oxe_pipeline.stream import trajectory
+
+
+# policies of one model config and spec share one Learner, so its sampling step is compiled
+# once for all of them (evaluating several runs of a sweep, or a policy loaded again); the
+# sampling step depends on nothing else. A few at most are kept.
+SHARED_LEARNERS = 4
+_LEARNERS: collections.OrderedDict[str, Learner] = collections.OrderedDict()
+
+
+def shared_learner(model_cfg: ModelConfig, spec: ModelSpec, train_cfg: TrainConfig) -> Learner:
+    """The Learner that samples for policies of ``model_cfg`` and ``spec`` (made on first use)."""
+    key = json.dumps([dataclasses.asdict(model_cfg), spec.as_dict()], sort_keys=True)
+    if key in _LEARNERS:
+        _LEARNERS.move_to_end(key)
+    else:
+        _LEARNERS[key] = Learner(model_cfg, spec, train_cfg)
+        while len(_LEARNERS) > SHARED_LEARNERS:
+            _LEARNERS.popitem(last=False)
+    return _LEARNERS[key]
+
+
+@functools.lru_cache(maxsize=4)
+def _shared_encoder(name: str):
+    """One text encoder per name for every policy (it keeps the embeddings it has made)."""
+    return text_encoder(name)
 
 
 class OctoPolicy:
@@ -42,8 +71,8 @@ class OctoPolicy:
         self.spec = spec
         self.statistics = statistics
         self.normalization = normalization
-        self.learner = Learner(model_cfg, spec, train_cfg)
-        self.encoder = text_encoder(train_cfg.text_encoder)
+        self.learner = shared_learner(model_cfg, spec, train_cfg)
+        self.encoder = _shared_encoder(train_cfg.text_encoder)
 
     @classmethod
     def load(cls, run_dir: str, step: int | None = None) -> OctoPolicy:

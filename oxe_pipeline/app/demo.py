@@ -24,7 +24,9 @@ live in app/demo_train.py, which loads JAX, so importing this module stays light
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
+import multiprocessing
 import os
 from types import ModuleType
 from typing import Any
@@ -132,23 +134,44 @@ def _octo() -> ModuleType:
 
 
 def generate(run: DemoRun) -> None:
-    """1/7: raw training and held-out episodes in each dataset's own schema."""
+    """1/7: raw training and held-out episodes in each dataset's own schema, the datasets in
+    parallel processes (each is seeded, so the bytes do not depend on which runs where)."""
     say(
         f"1/7 generate raw samples in the real schemas of {', '.join(DEMO_DATASETS)} and a bad {BAD_DATASET}"
     )
-    for name in DEMO_DATASETS:
-        run.raw[name] = samples.generate_dataset(
-            name, run.dir("raw"), episodes={"train": run.episodes}, seed=0, length=(18, 26)
-        )
-        samples.generate_dataset(
-            name,
-            run.dir("raw_eval"),
-            episodes={"train": run.eval_episodes},
-            seed=1000,
-            length=(18, 26),
-        )
-        click.echo(f"  {run.raw[name]}")
-    demo_curation.generate_bad(run)
+    workers = max(1, min(2, os.cpu_count() or 1))
+    spawn = multiprocessing.get_context("spawn")  # no state of this process in the workers
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=spawn) as pool:
+        bad = pool.submit(demo_curation.generate_bad, run.dir("raw"), run.episodes)
+        common = dict(length=(18, 26))
+        jobs = {
+            name: (
+                pool.submit(
+                    samples.generate_dataset,
+                    name,
+                    run.dir("raw"),
+                    episodes={"train": run.episodes},
+                    seed=0,
+                    **common,
+                ),
+                pool.submit(
+                    samples.generate_dataset,
+                    name,
+                    run.dir("raw_eval"),
+                    episodes={"train": run.eval_episodes},
+                    seed=1000,
+                    **common,
+                ),
+            )
+            for name in DEMO_DATASETS
+        }
+        for name, (train, held_out) in jobs.items():
+            run.raw[name] = train.result()
+            held_out.result()
+            click.echo(f"  {run.raw[name]}")
+        path, run.bad_truth, counts = bad.result()
+    run.raw[BAD_DATASET] = path
+    click.echo(f"  {path} (bad: {', '.join(f'{v} {k}' for k, v in counts.items())})")
     run.lap("generate")
 
 

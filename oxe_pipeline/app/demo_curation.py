@@ -32,24 +32,23 @@ QA_FILTERS = ["duplicate", "idle"]
 # tried before and what they gave are in docs/demo_runs.md.
 
 
-def generate_bad(run: DemoRun) -> None:
-    """The bad dataset's raw episodes with their planted defects (ground truth kept)."""
-    n = int(round(run.episodes * BAD_SIZE))
+def generate_bad(raw_dir: str, good_episodes: int) -> tuple[str, dict, dict[str, int]]:
+    """The bad dataset's raw episodes with their planted defects, under ``raw_dir`` -> (its
+    path, the ground truth {(split, index): defect kinds}, the planted counts per kind)."""
+    n = int(round(good_episodes * BAD_SIZE))
     counts = {kind: max(1, int(share * n)) for kind, share in PLANTED.items()}
     counts["random_actions"] = n - 2 - sum(counts.values())  # 2 stay clean: duplicates copy them
     plan = defects.plan_defects({"train": n}, counts, seed=0, keep_clean=2)
     path, truth = defects.generate_with_defects(
         BAD_DATASET,
-        run.dir("raw"),
+        raw_dir,
         plan,
         episodes={"train": n},
         length=(18, 26),
         seed=0,
         roles=("primary",),
     )
-    run.raw[BAD_DATASET] = path
-    run.bad_truth = truth
-    click.echo(f"  {path} (bad: {', '.join(f'{v} {k}' for k, v in counts.items())})")
+    return path, truth, counts
 
 
 def quality(run: DemoRun) -> None:

@@ -15,7 +15,10 @@ from mixtures.resolve import find_in_data_dir
 DEMO_DATASETS = ("bridge_dataset", "fractal20220817_data", "taco_play")
 # what the demo's training runs compute (app/demo_train.py says why): fixed, never by a clock
 DEMO_MODEL = "octo-micro"
-DEMO_STEPS = 1000  # the gripper-alignment ablation's, on the good datasets
+# the gripper-alignment ablation's, on the good datasets: at 1000 steps one seed in four had
+# not learned x yet (seeds 6-9: x within the seeds' spread of the mean action's; at 1500 all
+# four far below it, docs/demo_runs.md)
+DEMO_STEPS = 1500
 DEMO_CURATION_STEPS = 1500  # on the mixture with the bad dataset (demo_train says why)
 # `oxe mix learn`'s model and reference + proxy steps in the demo: octo-micro at 800 + 800 left
 # the bad dataset 36-39% (step size 0.2 or 1.0), octo-mini 17.8% (154 s against 75 s)

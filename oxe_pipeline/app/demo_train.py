@@ -28,8 +28,9 @@ from oxe_pipeline.stream.manifest import load_manifest
 # demo_state) and never by a clock, so the same seeds give the same numbers on any machine;
 # only the timings differ. Chosen on the demo's world (synth/scene.py) on a 2-core CPU without
 # tcmalloc: octo-micro at 64x64, batch 16, 16 noise draws, peak rate 2e-3 with a cosine decay
-# learns x, y, z, yaw and the gripper of the good datasets within 1000 steps (held-out error
-# about a third of the mean action's; the rsqrt decay from 1e-3: 0.28 against 0.24).
+# learns x, y, z, yaw and the gripper of the good datasets within 1500 steps (held-out error
+# about a third of the mean action's; at 1000 steps the rsqrt decay from 1e-3 gave 0.28 against
+# the cosine's 0.24, and some seeds had not learned x yet).
 LEARNING_RATE = 2e-3
 LR_SCHEDULE = "cosine"
 DIFFUSION_SAMPLES = 16
@@ -37,15 +38,16 @@ PROBE_STEPS = 9  # timed steps of the speed probe (the median: one slow spell do
 # a real run's step over the probe's (the stream, logging, validation, compiling): measured
 # 1.32 (49 s a run against the probe's 37 s)
 PROBE_OVERHEAD = 1.3
-EVAL_SECONDS = 11  # evaluating one run on the held-out episodes, measured 11 s
+EVAL_SECONDS = 5  # evaluating one run on the held-out episodes (the policies share one compiled sampler)
 METRICS = ("action_mse", "gripper_accuracy")
 MOVING_DIMS = ("x", "y", "z", "yaw")  # the demo world's roll and pitch never move
 # the gripper-alignment ablation on the good datasets alone (curated: aligned, unaligned: the
 # debugging option), then Octo's size-balanced recipe and the learned + QA-filtered weights on
-# the mixture with the bad dataset; every kind with every seed. The curation comparison trains
-# longer: on the mixture with the bad dataset a policy learns where to move later (measured,
-# learned + QA seed 0: x, y, yaw 0.81, 0.67, 0.57 at step 1000 of 2000, 0.28, 0.19, 0.17 at
-# 1500; size-balanced 1.20, 1.57, 1.62 and 0.89, 0.89, 0.83)
+# the mixture with the bad dataset; every kind with every seed, 1500 steps each (the two
+# comparisons' steps are set apart, --steps and --curation-steps). On the mixture with the bad
+# dataset a policy learns where to move late (measured, learned + QA seed 0: x, y, yaw 0.81,
+# 0.67, 0.57 at step 1000 of 2000, 0.28, 0.19, 0.17 at 1500; size-balanced 1.20, 1.57, 1.62 and
+# 0.89, 0.89, 0.83)
 KINDS = demo_report.POLICIES  # ("curated", "unaligned", "balanced", "learned")
 CURATION = ("balanced", "learned")
 
