@@ -29,7 +29,6 @@ from octo_train.text import text_encoder
 from oxe_pipeline.core import schema
 from oxe_pipeline.stream import trajectory
 
-
 # policies of one model config and spec share one Learner, so its sampling step is compiled
 # once for all of them (evaluating several runs of a sweep, or a policy loaded again); the
 # sampling step depends on nothing else. A few at most are kept.

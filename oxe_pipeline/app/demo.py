@@ -143,26 +143,19 @@ def generate(run: DemoRun) -> None:
     spawn = multiprocessing.get_context("spawn")  # no state of this process in the workers
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=spawn) as pool:
         bad = pool.submit(demo_curation.generate_bad, run.dir("raw"), run.episodes)
-        common = dict(length=(18, 26))
+        parts = (("raw", run.episodes, 0), ("raw_eval", run.eval_episodes, 1000))
         jobs = {
-            name: (
+            name: [
                 pool.submit(
                     samples.generate_dataset,
                     name,
-                    run.dir("raw"),
-                    episodes={"train": run.episodes},
-                    seed=0,
-                    **common,
-                ),
-                pool.submit(
-                    samples.generate_dataset,
-                    name,
-                    run.dir("raw_eval"),
-                    episodes={"train": run.eval_episodes},
-                    seed=1000,
-                    **common,
-                ),
-            )
+                    run.dir(folder),
+                    episodes={"train": n},
+                    seed=seed,
+                    length=(18, 26),
+                )
+                for folder, n, seed in parts
+            ]
             for name in DEMO_DATASETS
         }
         for name, (train, held_out) in jobs.items():

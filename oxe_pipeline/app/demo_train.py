@@ -38,7 +38,9 @@ PROBE_STEPS = 9  # timed steps of the speed probe (the median: one slow spell do
 # a real run's step over the probe's (the stream, logging, validation, compiling): measured
 # 1.32 (49 s a run against the probe's 37 s)
 PROBE_OVERHEAD = 1.3
-EVAL_SECONDS = 5  # evaluating one run on the held-out episodes (the policies share one compiled sampler)
+EVAL_SECONDS = (
+    5  # evaluating one run on the held-out episodes (the policies share one compiled sampler)
+)
 METRICS = ("action_mse", "gripper_accuracy")
 MOVING_DIMS = ("x", "y", "z", "yaw")  # the demo world's roll and pitch never move
 # the gripper-alignment ablation on the good datasets alone (curated: aligned, unaligned: the
