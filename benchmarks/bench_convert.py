@@ -129,6 +129,16 @@ def run():
         f"multi_processing --direct_num_workers=2, started by the run): {proc['seconds']:.1f} s, "
         f"{one_s / proc['seconds']:.2f}x the 1-worker median"
     )
+    cli = {1: [], 2: []}
+    for _ in range(ROUNDS):
+        for n in cli:
+            cli[n].append(_cli_seconds(src, n))
+    one_cli, two_cli = (statistics.median(cli[n]) for n in (1, 2))
+    yield (
+        f"  `oxe convert --workers 2` against `--workers 1`, whole commands (interpreter start, "
+        f"the local cluster's start, conversion): {two_cli:.1f} s against {one_cli:.1f} s -> "
+        f"{one_cli / two_cli:.2f}x (target >= 1.7x: {'met' if one_cli / two_cli >= 1.7 else 'NOT met'})"
+    )
     yield f"  (load average {_load()} after the timed rounds: others' work on a shared machine)"
     rss = {}
     for n in RSS_SIZES:
@@ -149,6 +159,21 @@ def run():
 
 
 # ------------------------------------------------------------------- the measuring processes
+
+
+def _cli_seconds(src: str, workers: int) -> float:
+    """Wall seconds of the whole `oxe convert ... --workers N` command on the TIMED episodes."""
+    out = os.path.join(BENCH_DIR, f"convert_cli_{workers}")
+    shutil.rmtree(out, ignore_errors=True)
+    cmd = [sys.executable, "-m", "oxe_pipeline.app.cli", "convert", NAME, "--src", src]
+    cmd += ["--out", out, "--no-progress", "--max-episodes", str(TIMED), "--workers", str(workers)]
+    t = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    seconds = time.perf_counter() - t
+    if proc.returncode != 0:
+        raise RuntimeError(f"oxe convert --workers {workers} failed:\n{proc.stderr[-3000:]}")
+    shutil.rmtree(out, ignore_errors=True)
+    return seconds
 
 
 def _frames(src: str, n: int) -> list[bytes]:

@@ -14,6 +14,7 @@ BENCHES = [
     "bench_stats",
     "bench_convert",
     "bench_stream",
+    "bench_storage",
     "bench_scale_stream",
     "bench_memory",
     "bench_train",

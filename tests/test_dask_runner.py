@@ -189,3 +189,41 @@ def test_a_workers_bad_episode_is_the_one_line_error(cluster, tmp_path):
     assert (err.dataset, err.split, err.episode, err.field) == (BRIDGE, "train", "3", "record")
     assert "CRC" in str(err) and "\n" not in str(err)
     assert not os.path.exists(tmp_path / "out" / BRIDGE / "1.0.0")
+
+
+def test_workers_starts_its_own_local_cluster_for_the_run(raw, direct, tmp_path):
+    """`oxe convert --workers 2` needs no Beam option: it starts 2 worker processes, converts
+    on them (the DirectRunner's bytes) and leaves no process behind."""
+    import psutil
+
+    before = {p.pid for p in psutil.Process().children(recursive=True)}
+    proc = oxe(
+        "convert",
+        BRIDGE,
+        "--src",
+        raw,
+        "--out",
+        str(tmp_path),
+        "--no-progress",
+        "--image-size",
+        "32",
+        "--wrist-size",
+        "16",
+        "--episodes-per-shard",
+        "2",
+        "--workers",
+        "2",
+        "--json",
+        timeout=SECONDS,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert_same_dataset(str(tmp_path / BRIDGE / "1.0.0"), direct)
+    assert {p.pid for p in psutil.Process().children(recursive=True)} <= before
+
+
+def test_workers_with_another_runner_is_refused(raw, tmp_path):
+    from oxe_pipeline.core.errors import OutputError
+
+    options = convert.ConvertOptions(**OPTIONS, workers=2, runner="FlinkRunner")
+    with pytest.raises(OutputError, match="--workers 2 starts a local Dask cluster"):
+        convert.convert(registry.get(BRIDGE), raw, str(tmp_path), options)

@@ -78,6 +78,14 @@ from standardizers.user_spec import load_spec_file
     show_default=True,
     help="Beam runner; other Beam pipeline options pass through.",
 )
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Worker processes on this machine (a local Dask cluster started for the run); "
+    "for a cluster of machines use --runner.",
+)
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable summary.")
 @click.pass_context
@@ -98,6 +106,7 @@ def convert(
     no_gripper_alignment,
     no_episode_filter,
     runner,
+    workers,
     no_progress,
     as_json,
 ):
@@ -117,6 +126,7 @@ def convert(
         runner=runner,
         pipeline_args=tuple(ctx.args),
         progress=not no_progress,
+        workers=workers,
     )
     if no_gripper_alignment:
         click.secho(

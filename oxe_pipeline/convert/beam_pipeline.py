@@ -20,6 +20,7 @@ from collections.abc import Sequence
 
 from oxe_pipeline import stats
 from oxe_pipeline.convert.episode import EpisodeConverter
+from oxe_pipeline.convert.local_cluster import local_cluster, on_local_cluster
 from oxe_pipeline.convert.options import ConvertOptions
 from oxe_pipeline.convert.pieces import (
     PIECE_EPISODES,
@@ -57,6 +58,10 @@ def run_pipeline(
 
     Raises the EpisodeError or OutputError a worker reported in the failure file, else an
     OutputError naming the pipeline's own failure."""
+    if options.workers > 1:
+        with local_cluster(options.workers) as address:
+            opts = on_local_cluster(options, address)
+            return run_pipeline(converter, units, staging_dir, fingerprint, opts)
     import apache_beam as beam
     from apache_beam.options.pipeline_options import PipelineOptions
 

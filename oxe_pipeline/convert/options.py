@@ -21,7 +21,9 @@ class ConvertOptions:
     gripper value (a debugging option); include_secondary: also write a mapped secondary camera;
     on_bad_episode: "fail" or "skip" (skipped episodes are
     reported in bad_episodes.json and counted); episode_filter=False keeps the episodes a
-    standardizer's ``keep_episode_if`` would leave out (e.g. kuka's failed grasps)."""
+    standardizer's ``keep_episode_if`` would leave out (e.g. kuka's failed grasps); workers > 1:
+    run on a local Dask cluster of that many processes (``local_cluster``), whatever the runner
+    would be otherwise (the bytes are the same)."""
 
     image_size: tuple[int, int] | None = None
     wrist_size: tuple[int, int] | None = None
@@ -36,6 +38,7 @@ class ConvertOptions:
     runner: str = "DirectRunner"
     pipeline_args: tuple[str, ...] = ()
     progress: bool = True
+    workers: int = 1
 
     def output_affecting(self) -> dict[str, Any]:
         """The options that change the bytes written (part of the run's fingerprint)."""

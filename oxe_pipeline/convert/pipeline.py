@@ -27,6 +27,7 @@ from oxe_pipeline.convert import staging
 from oxe_pipeline.convert.beam_pipeline import run_pipeline
 from oxe_pipeline.convert.episode import EpisodeConverter
 from oxe_pipeline.convert.finalize import FinishedRun, finalize
+from oxe_pipeline.convert.local_cluster import check_workers
 from oxe_pipeline.convert.options import ConvertOptions, output_layout, run_fingerprint
 from oxe_pipeline.convert.progress import StagingProgress
 from oxe_pipeline.convert.units import WorkUnit, load_marker, plan_units
@@ -64,6 +65,7 @@ def convert(
     interrupted run of the same command; publishes atomically. Raises OxeError subclasses with
     messages that name the dataset, split, episode and field."""
     options = options or ConvertOptions()
+    check_workers(options)
     if not options.episode_filter and std.keep_episode_if:
         std = dataclasses.replace(std, keep_episode_if=None)
     t0 = time.time()
