@@ -141,24 +141,18 @@ def test_dask_conversion_is_the_direct_runners_byte_for_byte(cluster, raw, direc
     assert {t["worker"] for t in tasks.data} == set(workers)  # the work was spread over both
 
 
+def convert_args(raw: str, out) -> list[str]:
+    """`oxe convert` of the raw sample into ``out`` with the test's sizes and shards."""
+    sizes = ["--image-size", "32", "--wrist-size", "16", "--episodes-per-shard", "2"]
+    return ["convert", BRIDGE, "--src", raw, "--out", str(out), "--no-progress", *sizes]
+
+
 def test_dask_through_the_command_line(cluster, raw, direct, tmp_path):
     """`oxe convert ... --runner DaskRunner --dask_client_address=HOST:PORT` (the Beam option
     passes through the command line) writes the DirectRunner's dataset."""
     address, _ = cluster
     proc = oxe(
-        "convert",
-        BRIDGE,
-        "--src",
-        raw,
-        "--out",
-        str(tmp_path),
-        "--no-progress",
-        "--image-size",
-        "32",
-        "--wrist-size",
-        "16",
-        "--episodes-per-shard",
-        "2",
+        *convert_args(raw, tmp_path),
         "--runner",
         "DaskRunner",
         f"--dask_client_address={address.removeprefix('tcp://')}",
@@ -198,19 +192,7 @@ def test_workers_starts_its_own_local_cluster_for_the_run(raw, direct, tmp_path)
 
     before = {p.pid for p in psutil.Process().children(recursive=True)}
     proc = oxe(
-        "convert",
-        BRIDGE,
-        "--src",
-        raw,
-        "--out",
-        str(tmp_path),
-        "--no-progress",
-        "--image-size",
-        "32",
-        "--wrist-size",
-        "16",
-        "--episodes-per-shard",
-        "2",
+        *convert_args(raw, tmp_path),
         "--workers",
         "2",
         "--json",
