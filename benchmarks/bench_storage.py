@@ -78,6 +78,18 @@ def _data() -> tuple[str, str]:
     return data, os.path.join(root, "raw_small", "bridge_dataset", "1.0.0")
 
 
+def _publish(bucket_dir: str, data: str) -> None:
+    """The local conversion's dataset published into ``bucket_dir`` as a conversion into a
+    bucket publishes it (its raw source converted there: the same bytes, the commit marker)."""
+    from oxe_pipeline import convert
+    from standardizers import registry
+
+    src = os.path.join(os.path.dirname(data), "raw", "bridge_dataset", "1.0.0")
+    convert.convert(
+        registry.get("bridge_dataset"), src, bucket_dir, convert.ConvertOptions(progress=False)
+    )
+
+
 def _manifest(data_dir: str, out: str, env: dict | None = None) -> str:
     mix = os.path.join(os.path.dirname(out), "storage_mix.toml")
     with open(mix, "w") as f:
@@ -120,8 +132,8 @@ def run():
     local_manifest = _manifest(data, os.path.join(tmp, "local.json"))
     with s3_server() as env, environment(env):
         make_bucket("s3://bench")
-        upload_tree(os.path.join(data, "bridge_dataset"), "s3://bench/data/bridge_dataset")
         upload_tree(raw, "s3://bench/raw/bridge_dataset/1.0.0")
+        _publish("s3://bench/data", data)
         bucket_manifest = _manifest("s3://bench/data", os.path.join(tmp, "bucket.json"), env)
         stream: dict[str, list[dict]] = {}
         convert: dict[str, list[float]] = {}

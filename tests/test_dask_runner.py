@@ -163,10 +163,8 @@ def test_dask_through_the_command_line(cluster, raw, direct, tmp_path):
     assert_same_dataset(str(tmp_path / BRIDGE / "1.0.0"), direct)
 
 
-def test_a_workers_bad_episode_is_the_one_line_error(cluster, tmp_path):
-    """A corrupt record read on a Dask worker fails the run with the EpisodeError the worker
-    reported, naming the dataset, split, episode and field; nothing is published."""
-    address, _ = cluster
+def corrupt_fourth_record(tmp_path) -> str:
+    """A raw sample whose 4th train episode has a flipped byte in its record's data."""
     src = samples.generate_dataset(
         BRIDGE, str(tmp_path / "raw"), episodes={"train": 4}, length=(5, 8)
     )
@@ -177,15 +175,28 @@ def test_a_workers_bad_episode_is_the_one_line_error(cluster, tmp_path):
         byte = f.read(1)
         f.seek(off + length // 2)
         f.write(bytes([byte[0] ^ 0xFF]))
+    return src
+
+
+@pytest.mark.parametrize("engine", ["dask", "local workers"])
+def test_a_workers_bad_episode_is_the_one_line_error(engine, request, tmp_path):
+    """A corrupt record read on a worker (Dask's, or --workers') fails the run with the
+    EpisodeError the worker reported, naming the dataset, split, episode and field; nothing is
+    published."""
+    src = corrupt_fourth_record(tmp_path)
+    if engine == "dask":
+        options = on_dask(request.getfixturevalue("cluster")[0])
+    else:
+        options = convert.ConvertOptions(**OPTIONS, workers=2)
     with deadline(), pytest.raises(EpisodeError) as info:
-        convert.convert(registry.get(BRIDGE), src, str(tmp_path / "out"), on_dask(address))
+        convert.convert(registry.get(BRIDGE), src, str(tmp_path / "out"), options)
     err = info.value
     assert (err.dataset, err.split, err.episode, err.field) == (BRIDGE, "train", "3", "record")
     assert "CRC" in str(err) and "\n" not in str(err)
     assert not os.path.exists(tmp_path / "out" / BRIDGE / "1.0.0")
 
 
-def test_workers_starts_its_own_local_cluster_for_the_run(raw, direct, tmp_path):
+def test_workers_converts_on_processes_of_its_own(raw, direct, tmp_path):
     """`oxe convert --workers 2` needs no Beam option: it starts 2 worker processes, converts
     on them (the DirectRunner's bytes) and leaves no process behind."""
     import psutil
@@ -207,5 +218,5 @@ def test_workers_with_another_runner_is_refused(raw, tmp_path):
     from oxe_pipeline.core.errors import OutputError
 
     options = convert.ConvertOptions(**OPTIONS, workers=2, runner="FlinkRunner")
-    with pytest.raises(OutputError, match="--workers 2 starts a local Dask cluster"):
+    with pytest.raises(OutputError, match="--workers 2 runs the conversion on this machine"):
         convert.convert(registry.get(BRIDGE), raw, str(tmp_path), options)

@@ -83,8 +83,8 @@ from standardizers.user_spec import load_spec_file
     type=click.IntRange(min=1),
     default=1,
     show_default=True,
-    help="Worker processes on this machine (a local Dask cluster started for the run); "
-    "for a cluster of machines use --runner.",
+    help="Worker processes on this machine (forked for the run); for a cluster of machines "
+    "use --runner.",
 )
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable summary.")

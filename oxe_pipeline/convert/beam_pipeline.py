@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 from oxe_pipeline import stats
 from oxe_pipeline.convert.episode import EpisodeConverter
-from oxe_pipeline.convert.local_cluster import local_cluster, on_local_cluster
+from oxe_pipeline.convert.local_workers import run_on_local_workers
 from oxe_pipeline.convert.options import ConvertOptions
 from oxe_pipeline.convert.pieces import (
     PIECE_EPISODES,
@@ -53,32 +53,30 @@ def run_pipeline(
     options: ConvertOptions,
 ) -> None:
     """Run every unit (finished ones only hand their saved statistics on) with the options' Beam
-    runner, leaving shards, done markers and per-split statistics in ``staging_dir``. With
+    runner (or, with ``workers`` > 1, on this machine's processes: ``local_workers``), leaving shards, done markers and per-split statistics in ``staging_dir``. With
     several workers and a local staging folder a unit runs as pieces (``convert.pieces``).
 
     Raises the EpisodeError or OutputError a worker reported in the failure file, else an
     OutputError naming the pipeline's own failure."""
-    if options.workers > 1:
-        with local_cluster(options.workers) as address:
-            opts = on_local_cluster(options, address)
-            return run_pipeline(converter, units, staging_dir, fingerprint, opts)
-    import apache_beam as beam
-    from apache_beam.options.pipeline_options import PipelineOptions
-
     name = converter.std.name
     pieces = plan_pieces(units, _piece_episodes(options, len(units), staging_dir))
     release_claims(name, pieces, staging_dir)
-    args = runner_args(options, len(pieces))
     pipeline = None
     try:
-        pipeline = beam.Pipeline(options=PipelineOptions(args))
-        with pipeline:
-            (
-                pipeline
-                | "Pieces" >> beam.Create(pieces)
-                | "Spread" >> beam.Reshuffle()
-                | "Convert" >> beam.ParDo(_convert_dofn(converter, staging_dir, fingerprint))
-            )
+        if options.workers > 1:  # this machine's processes (local_workers says why)
+            run_on_local_workers(converter, pieces, staging_dir, fingerprint, options.workers)
+        else:
+            import apache_beam as beam  # only here: --workers needs no Beam
+            from apache_beam.options.pipeline_options import PipelineOptions
+
+            pipeline = beam.Pipeline(options=PipelineOptions(runner_args(options, len(pieces))))
+            with pipeline:
+                (
+                    pipeline
+                    | "Pieces" >> beam.Create(pieces)
+                    | "Spread" >> beam.Reshuffle()
+                    | "Convert" >> beam.ParDo(_convert_dofn(converter, staging_dir, fingerprint))
+                )
         assemble_remaining(name, pieces, staging_dir, fingerprint)
     except Exception as exc:
         _raise_reported_failure(staging_dir)
@@ -128,6 +126,8 @@ def _several_workers(options: ConvertOptions) -> bool:
     one worker (its default), where pieces would only add the assembly of their parts."""
     from apache_beam.options.pipeline_options import DirectOptions, PipelineOptions
 
+    if options.workers > 1:
+        return True
     if RUNNER_PATHS.get(options.runner, options.runner) not in ("DirectRunner", "direct"):
         return True
     workers = PipelineOptions(list(options.pipeline_args)).view_as(DirectOptions)

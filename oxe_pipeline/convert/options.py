@@ -22,8 +22,7 @@ class ConvertOptions:
     on_bad_episode: "fail" or "skip" (skipped episodes are
     reported in bad_episodes.json and counted); episode_filter=False keeps the episodes a
     standardizer's ``keep_episode_if`` would leave out (e.g. kuka's failed grasps); workers > 1:
-    run on a local Dask cluster of that many processes (``local_cluster``), whatever the runner
-    would be otherwise (the bytes are the same)."""
+    convert on that many processes of this machine (``local_workers``; the same bytes)."""
 
     image_size: tuple[int, int] | None = None
     wrist_size: tuple[int, int] | None = None

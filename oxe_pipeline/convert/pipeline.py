@@ -27,7 +27,7 @@ from oxe_pipeline.convert import staging
 from oxe_pipeline.convert.beam_pipeline import run_pipeline
 from oxe_pipeline.convert.episode import EpisodeConverter
 from oxe_pipeline.convert.finalize import FinishedRun, finalize
-from oxe_pipeline.convert.local_cluster import check_workers
+from oxe_pipeline.convert.local_workers import check_workers
 from oxe_pipeline.convert.options import ConvertOptions, output_layout, run_fingerprint
 from oxe_pipeline.convert.progress import StagingProgress
 from oxe_pipeline.convert.units import WorkUnit, load_marker, plan_units
