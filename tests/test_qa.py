@@ -420,3 +420,25 @@ def test_camera_findings_blank_and_frozen_runs():
     assert not checks.camera_findings(frames, np.ones(12, bool), wrist=False).frozen_frames
     assert checks.camera_findings(frames, np.zeros(12, bool), wrist=True).frozen_frames == 0
     assert checks.camera_findings([pics[0]] * 5, np.zeros(5, bool), wrist=True).frozen_frames == 5
+
+
+def test_workers_give_the_same_files_byte_for_byte(clean_dir, tmp_path):
+    """`oxe qa --workers 2` (shards checked on 2 processes) writes what one process writes,
+    duplicates across datasets included."""
+    data_dir = str(tmp_path / "std")
+    shutil.copytree(clean_dir, data_dir)
+    shutil.copytree(
+        os.path.join(data_dir, "fractal20220817_data"), os.path.join(data_dir, "fractal_copy")
+    )
+    outs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"qa_{workers}"
+        qa.run_qa(data_dir, out=str(out), progress=False, workers=workers)
+        outs[workers] = {
+            str(p.relative_to(out)): p.read_bytes()
+            for p in sorted(out.rglob("*"))
+            if p.is_file() and p.suffix in (".json", ".parquet")  # the summary names its folder
+        }
+    assert len(outs[1]) == 6 and outs[1] == outs[2]
+    copy = json.loads(outs[2]["fractal_copy/0.1.0/oxe_qa.json"])
+    assert copy["summary"]["flagged"]["duplicate"] == 16

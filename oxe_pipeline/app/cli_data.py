@@ -13,7 +13,7 @@ from mixtures.resolve import resolve
 from oxe_pipeline import convert as conv
 from oxe_pipeline import stats
 from oxe_pipeline.app import datasets_doc, inspection, plots
-from oxe_pipeline.app.cli_options import echo_json, parse_size
+from oxe_pipeline.app.cli_options import echo_json, parse_size, workers_option
 from oxe_pipeline.core import schema
 from oxe_pipeline.core.errors import OxeError, SpecError
 from oxe_pipeline.synth import samples
@@ -78,13 +78,8 @@ from standardizers.user_spec import load_spec_file
     show_default=True,
     help="Beam runner; other Beam pipeline options pass through.",
 )
-@click.option(
-    "--workers",
-    type=click.IntRange(min=1),
-    default=1,
-    show_default=True,
-    help="Worker processes on this machine (forked for the run); for a cluster of machines "
-    "use --runner.",
+@workers_option(
+    "Worker processes on this machine (forked for the run); for a cluster of machines use --runner."
 )
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable summary.")

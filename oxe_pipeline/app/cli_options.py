@@ -54,3 +54,10 @@ def _json_ready(value: Any) -> Any:
 def echo_json(doc: Any) -> None:
     """Print ``doc`` as indented JSON on stdout (progress bars go to stderr)."""
     click.echo(json.dumps(_json_ready(doc), indent=2, default=str))
+
+
+def workers_option(help_text: str):
+    """The ``--workers N`` option (processes of this machine, default 1) of a command."""
+    return click.option(
+        "--workers", type=click.IntRange(min=1), default=1, show_default=True, help=help_text
+    )

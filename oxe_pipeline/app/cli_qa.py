@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from oxe_pipeline.app.cli_options import echo_json
+from oxe_pipeline.app.cli_options import echo_json, workers_option
 from oxe_pipeline.stats import qa, qa_report
 
 
@@ -18,13 +18,14 @@ from oxe_pipeline.stats import qa, qa_report
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the run summary as JSON.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def qa_command(path, out, as_json, no_progress):
+@workers_option("Processes on this machine checking shards in parallel (the same output).")
+def qa_command(path, out, as_json, no_progress, workers):
     """Flag episodes of a standardized dataset (or of every dataset in a data dir): idle
     stretches, duplicates (within and across datasets), outlier actions, a gripper that never
     changes, blank or frozen camera frames, placeholder instructions, episodes of 1-2 steps.
 
     Writes oxe_qa.json and oxe_qa.parquet per dataset and qa_summary.txt / qa_summary.png."""
-    summary = qa.run_qa(path, out=out, progress=not no_progress)
+    summary = qa.run_qa(path, out=out, progress=not no_progress, workers=workers)
     if as_json:
         echo_json(summary)
         return

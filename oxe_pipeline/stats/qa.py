@@ -19,8 +19,11 @@ sampled frames (``qa_checks.sampled_steps``) and runs of repeated frames.
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
 import dataclasses
 import hashlib
+import multiprocessing
 import os
 import sys
 import time
@@ -174,6 +177,18 @@ def check_episode(
 # ------------------------------------------------------------------------------ one dataset
 
 
+@contextlib.contextmanager
+def _workers(workers: int):
+    """None for one worker, else a pool of ``workers`` processes forked from this one (they
+    start with its imports in milliseconds; see convert/local_workers.py)."""
+    if workers <= 1:
+        yield None
+        return
+    fork = multiprocessing.get_context("fork")
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=fork) as pool:
+        yield pool
+
+
 def _progress(total: int, enabled: bool):
     """A tqdm bar over episodes on stderr (count, rate, time left); a stub when disabled."""
     from tqdm import tqdm  # lazily: only a run with a bar needs it
@@ -183,22 +198,28 @@ def _progress(total: int, enabled: bool):
     )
 
 
-def scan_dataset(source: rlds.SourceDataset, path: str, out_dir: str, bar) -> DatasetQA:
+def scan_dataset(source: rlds.SourceDataset, path: str, out_dir: str, bar, pool=None) -> DatasetQA:
     """Check every episode of a dataset (splits by name, episodes in shard order), then flag
-    the steps outside the dataset's action bounds. Out: the DatasetQA without duplicates."""
+    the steps outside the dataset's action bounds. Out: the DatasetQA without duplicates.
+    pool: an executor whose processes check the shards in parallel (the same result)."""
     name = dataset_name(path)
-    encoding = rlds.read_conversion(path).get("action_encoding")
-    episodes, actions = [], []
+    encoding = _action_encoding(source, path)
+    jobs, start = [], {}
     for split in sorted(source.splits):
-        bar.set_description(f"qa {name}/{split}")
-        for index, ep in enumerate(rlds.iter_episodes(source, split)):
-            if encoding is None:
-                raw = ep["episode_metadata"].get("episode_metadata/action_encoding")
-                encoding = schema.as_text(raw) if raw else None
-            record, action = check_episode(ep, name, split, index, encoding)
-            episodes.append(record)
-            actions.append(action.astype(np.float32))
-            bar.update(1)
+        for shard in source.shards[split]:
+            jobs.append((name, source.features, split, shard.path, start.get(split, 0), encoding))
+            start[split] = start.get(split, 0) + shard.num_episodes
+    if pool is None:
+        parts = [check_shard(*job, bar=bar) for job in jobs]
+    else:
+        futures = [pool.submit(check_shard, *job) for job in jobs]
+        parts = []
+        for job, future in zip(jobs, futures, strict=True):
+            parts.append(future.result())
+            bar.set_description(f"qa {name}/{job[2]}")
+            bar.update(len(parts[-1]))
+    episodes = [record for part in parts for record, _ in part]
+    actions = [action for part in parts for _, action in part]
     if actions:
         width = {a.shape[1] for a in actions}
         if len(width) > 1:
@@ -210,6 +231,34 @@ def scan_dataset(source: rlds.SourceDataset, path: str, out_dir: str, bar) -> Da
             if record.outlier_steps:
                 record.flags.add("outlier_action")
     return DatasetQA(name, path, qa_fingerprint(path), episodes, out_dir)
+
+
+def _action_encoding(source: rlds.SourceDataset, path: str) -> str | None:
+    """The dataset's action encoding: its conversion record's, else its first episode's."""
+    encoding = rlds.read_conversion(path).get("action_encoding")
+    if encoding is None:
+        for split in sorted(source.splits):
+            for ep in rlds.iter_episodes(source, split, limit=1):
+                raw = ep["episode_metadata"].get("episode_metadata/action_encoding")
+                return schema.as_text(raw) if raw else None
+    return encoding
+
+
+def check_shard(
+    name: str, features, split: str, shard: str, start: int, encoding: str | None, bar=None
+) -> list[tuple[EpisodeQA, np.ndarray]]:
+    """``check_episode`` over one shard's episodes (numbered from ``start`` in their split) ->
+    [(findings, actions float32 [T, A])] in shard order."""
+    parser = rlds.EpisodeParser(features)
+    out = []
+    if bar is not None:
+        bar.set_description(f"qa {name}/{split}")
+    for offset, data in enumerate(rlds.read_records(shard)):
+        record, action = check_episode(parser.parse(data), name, split, start + offset, encoding)
+        out.append((record, action.astype(np.float32)))
+        if bar is not None:
+            bar.update(1)
+    return out
 
 
 def mark_duplicates(datasets: list[DatasetQA]) -> None:
@@ -276,7 +325,9 @@ def _plan(path_or_data_dir: str, out: str | None) -> tuple[list[tuple[str, str]]
     return plan, summary_dir
 
 
-def run_qa(path_or_data_dir: str, out: str | None = None, progress: bool = True) -> dict:
+def run_qa(
+    path_or_data_dir: str, out: str | None = None, progress: bool = True, workers: int = 1
+) -> dict:
     """Check a standardized dataset (DATA_DIR/NAME/VERSION) or every dataset of a data dir.
 
     Writes, per dataset, ``oxe_qa.json`` and ``oxe_qa.parquet`` beside the data, or under
@@ -284,15 +335,16 @@ def run_qa(path_or_data_dir: str, out: str | None = None, progress: bool = True)
     ``out`` (default: the PATH given). Out: the run's summary: {"qa_version", "path", "out",
     "summary_text", "summary_plot", "seconds", "datasets": [{"dataset", "path", "qa_json",
     "qa_parquet", "fingerprint", "num_episodes", "num_steps", "flagged", "idle_steps"}],
-    "total": {"num_episodes", "num_steps", "flagged", "idle_steps"}}."""
+    "total": {"num_episodes", "num_steps", "flagged", "idle_steps"}}. workers > 1: the shards
+    are checked on that many processes of this machine (the same output)."""
     start = time.monotonic()
     plan, summary_dir = _plan(path_or_data_dir, out)
     sources = [rlds.open_source(path) for path, _ in plan]
     total = sum(s.num_episodes(split) for s in sources for split in s.splits)
     results = []
-    with _progress(total, progress) as bar:
+    with _progress(total, progress) as bar, _workers(workers) as pool:
         for source, (path, target) in zip(sources, plan, strict=True):
-            results.append(scan_dataset(source, path, target, bar))
+            results.append(scan_dataset(source, path, target, bar, pool))
     mark_duplicates(results)
     rows = []
     for ds in results:
