@@ -162,7 +162,8 @@ def test_json_and_parquet_follow_the_contract(planted):
     path, _, summary = planted
     with open(os.path.join(path, qa.QA_FILE)) as f:
         doc = json.load(f)
-    assert set(doc) == {"qa_version", "dataset", "fingerprint", "thresholds", "summary", "episodes"}
+    keys = {"qa_version", "dataset", "fingerprint", "declared", "thresholds", "summary", "episodes"}
+    assert set(doc) == keys
     assert doc["qa_version"] == 1 and doc["dataset"] == qa.dataset_name(path)
     assert doc["fingerprint"] == dataset_fingerprint(path)[0]
     assert doc["thresholds"]["idle_motion_norm"] == checks.IDLE_MOTION_NORM
@@ -442,3 +443,26 @@ def test_workers_give_the_same_files_byte_for_byte(clean_dir, tmp_path):
     assert len(outs[1]) == 6 and outs[1] == outs[2]
     copy = json.loads(outs[2]["fractal_copy/0.1.0/oxe_qa.json"])
     assert copy["summary"]["flagged"]["duplicate"] == 16
+
+
+@pytest.mark.parametrize(
+    "name", ["viola", "austin_buds_dataset_converted_externally_to_rlds", "utaustin_mutex"]
+)
+def test_a_standardizers_declared_design_is_reported_once_not_per_episode(name, tmp_path):
+    """These standardizers blank the language on purpose (as Octo does): the dataset's QA
+    says so once ("declared") and no episode is flagged placeholder_instruction for it."""
+    src = samples.generate_dataset(name, str(tmp_path / "raw"), episodes={"train": 6}, seed=3)
+    path = _convert(name, src, str(tmp_path / "std"))
+    summary = qa.run_qa(path, progress=False)
+    doc = qa.load_qa(path)
+    assert "no_language" in doc["declared"]
+    assert doc["summary"]["flagged"]["placeholder_instruction"] == 0
+    assert "declared by its standardizer" in open(summary["summary_text"]).read()
+
+
+def test_a_blank_instruction_in_a_dataset_with_language_is_still_flagged(planted):
+    path, truth, _ = planted
+    doc = qa.load_qa(path)
+    assert "no_language" not in doc["declared"]
+    want = {k for k, v in truth.items() if "placeholder_instruction" in v}
+    assert want and want <= {k for k, v in _flags(doc).items() if "placeholder_instruction" in v}

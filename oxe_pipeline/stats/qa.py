@@ -5,7 +5,8 @@ shard order, runs the checks of ``qa_checks`` and writes, per dataset, ``oxe_qa.
 ``oxe_qa.parquet`` beside the data (under ``OUT/NAME/VERSION/`` with ``out``), plus a run summary
 ``qa_summary.txt`` / ``qa_summary.png``. The JSON is the contract other code reads::
 
-    {"qa_version": 1, "dataset": NAME, "fingerprint": FP, "thresholds": {...},
+    {"qa_version": 1, "dataset": NAME, "fingerprint": FP, "declared": ["no_language", ...],
+     "thresholds": {...},
      "summary": {"num_episodes": N, "num_steps": S, "flagged": {flag: episodes}, "idle_steps": n},
      "episodes": [{"split": "train", "index": i, "num_steps": T, "flags": [...],
                    "idle_steps": [[start, end], ...], "duplicate_of": null | "NAME/split/index"}]}
@@ -27,6 +28,7 @@ import multiprocessing
 import os
 import sys
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -91,6 +93,7 @@ class DatasetQA:
     fingerprint: str
     episodes: list[EpisodeQA]
     out_dir: str
+    declared: list[str] = dataclasses.field(default_factory=list)
 
 
 def dataset_name(path: str) -> str:
@@ -131,8 +134,25 @@ def _actions(steps: dict[str, Any], name: str, split: str, index: int) -> np.nda
     return action
 
 
+def declared_design(conversion: dict[str, Any]) -> list[str]:
+    """What a dataset's standardizer declares it lacks (its conversion record): "no_language"
+    (no instruction source: the language is blank on purpose, as Octo blanks it) and
+    "no_wrist_camera". Reported once per dataset; never a defect of its episodes."""
+    out = []
+    if "language" in conversion and conversion["language"] is None:
+        out.append("no_language")
+    if conversion.get("cameras", {}).get("wrist", "") is None:
+        out.append("no_wrist_camera")
+    return out
+
+
 def check_episode(
-    episode: dict[str, dict[str, Any]], name: str, split: str, index: int, encoding: str | None
+    episode: dict[str, dict[str, Any]],
+    name: str,
+    split: str,
+    index: int,
+    encoding: str | None,
+    declared: Sequence[str] = (),
 ) -> tuple[EpisodeQA, np.ndarray]:
     """Run every per-episode check on one read episode (``rlds.iter_episodes`` form).
 
@@ -151,7 +171,8 @@ def check_episode(
         flags.add("static_gripper")
     if checks.is_short(len(action)):
         flags.add("short")
-    if checks.placeholder_instruction(list(steps.get(schema.LANGUAGE_KEY, []))):
+    texts = list(steps.get(schema.LANGUAGE_KEY, []))
+    if "no_language" not in declared and checks.placeholder_instruction(texts):
         flags.add("placeholder_instruction")
     key = hashlib.blake2b(checks.action_digest(action), digest_size=16)
     record = EpisodeQA(split, index, len(action), flags, ranges, b"")
@@ -204,10 +225,12 @@ def scan_dataset(source: rlds.SourceDataset, path: str, out_dir: str, bar, pool=
     pool: an executor whose processes check the shards in parallel (the same result)."""
     name = dataset_name(path)
     encoding = _action_encoding(source, path)
+    declared = declared_design(rlds.read_conversion(path))
     jobs, start = [], {}
     for split in sorted(source.splits):
         for shard in source.shards[split]:
-            jobs.append((name, source.features, split, shard.path, start.get(split, 0), encoding))
+            at = start.get(split, 0)
+            jobs.append((name, source.features, split, shard.path, at, encoding, declared))
             start[split] = start.get(split, 0) + shard.num_episodes
     if pool is None:
         parts = [check_shard(*job, bar=bar) for job in jobs]
@@ -230,7 +253,7 @@ def scan_dataset(source: rlds.SourceDataset, path: str, out_dir: str, bar, pool=
             record.outlier_steps = checks.outlier_steps(action, lo, hi)
             if record.outlier_steps:
                 record.flags.add("outlier_action")
-    return DatasetQA(name, path, qa_fingerprint(path), episodes, out_dir)
+    return DatasetQA(name, path, qa_fingerprint(path), episodes, out_dir, declared)
 
 
 def _action_encoding(source: rlds.SourceDataset, path: str) -> str | None:
@@ -245,7 +268,14 @@ def _action_encoding(source: rlds.SourceDataset, path: str) -> str | None:
 
 
 def check_shard(
-    name: str, features, split: str, shard: str, start: int, encoding: str | None, bar=None
+    name: str,
+    features,
+    split: str,
+    shard: str,
+    start: int,
+    encoding: str | None,
+    declared: Sequence[str] = (),
+    bar=None,
 ) -> list[tuple[EpisodeQA, np.ndarray]]:
     """``check_episode`` over one shard's episodes (numbered from ``start`` in their split) ->
     [(findings, actions float32 [T, A])] in shard order."""
@@ -254,7 +284,8 @@ def check_shard(
     if bar is not None:
         bar.set_description(f"qa {name}/{split}")
     for offset, data in enumerate(rlds.read_records(shard)):
-        record, action = check_episode(parser.parse(data), name, split, start + offset, encoding)
+        episode = parser.parse(data)
+        record, action = check_episode(episode, name, split, start + offset, encoding, declared)
         out.append((record, action.astype(np.float32)))
         if bar is not None:
             bar.update(1)
@@ -281,6 +312,7 @@ def qa_document(ds: DatasetQA) -> dict[str, Any]:
         "qa_version": QA_VERSION,
         "dataset": ds.name,
         "fingerprint": ds.fingerprint,
+        "declared": list(ds.declared),
         "thresholds": checks.thresholds(),
         "summary": {
             "num_episodes": len(eps),
@@ -362,6 +394,7 @@ def run_qa(
                 "qa_json": json_path,
                 "qa_parquet": table_path,
                 "fingerprint": ds.fingerprint,
+                "declared": doc["declared"],
                 **doc["summary"],
             }
         )

@@ -86,6 +86,11 @@ def summary_text(summary: dict[str, Any], flags: Sequence[str]) -> str:
             f"{r['dataset']}: {n} episodes, {r['num_steps']} steps, "
             f"idle steps {_pct(r['idle_steps'], r['num_steps'])}"
         )
+        if r.get("declared"):
+            lines.append(
+                f"  declared by its standardizer (not checked per episode): "
+                f"{', '.join(r['declared'])}"
+            )
         for f in flags:
             lines.append(f"  {f:<24} {_pct(r['flagged'][f], n)}")
         if r.get("qa_json"):
