@@ -162,7 +162,8 @@ def test_json_and_parquet_follow_the_contract(planted):
     path, _, summary = planted
     with open(os.path.join(path, qa.QA_FILE)) as f:
         doc = json.load(f)
-    keys = {"qa_version", "dataset", "fingerprint", "declared", "thresholds", "summary", "episodes"}
+    keys = {"qa_version", "dataset", "fingerprint", "declared", "flag_codes", "thresholds"}
+    keys |= {"summary", "episodes"}
     assert set(doc) == keys
     assert doc["qa_version"] == 1 and doc["dataset"] == qa.dataset_name(path)
     assert doc["fingerprint"] == dataset_fingerprint(path)[0]
@@ -466,3 +467,23 @@ def test_a_blank_instruction_in_a_dataset_with_language_is_still_flagged(planted
     assert "no_language" not in doc["declared"]
     want = {k for k, v in truth.items() if "placeholder_instruction" in v}
     assert want and want <= {k for k, v in _flags(doc).items() if "placeholder_instruction" in v}
+
+
+def test_fail_on_gates_ci_by_severity(planted, clean_dir, tmp_path):
+    """--fail-on SEVERITY exits 1 when a flag of that severity or worse was found, naming the
+    flags and their codes; clean data passes."""
+    path, truth, summary = planted
+    worst = {qa.FLAG_CODES[f][1] for f, n in summary["total"]["flagged"].items() if n}
+    assert "error" in worst  # the planted defects include blank frames and short episodes
+    r = CliRunner().invoke(
+        main, ["qa", path, "--out", str(tmp_path / "p"), "--no-progress", "--fail-on", "error"]
+    )
+    assert r.exit_code == 1 and "QA005" in r.stderr and "blank_frames" in r.stderr
+    clean = _dataset(clean_dir, "fractal20220817_data")
+    r = CliRunner().invoke(
+        main, ["qa", clean, "--out", str(tmp_path / "c"), "--no-progress", "--fail-on", "error"]
+    )
+    assert r.exit_code == 0, r.stderr
+    doc = json.load(open(tmp_path / "c" / "fractal20220817_data" / "0.1.0" / qa.QA_FILE))
+    assert doc["flag_codes"]["short"] == {"code": "QA008", "severity": "error"}
+    assert len({v["code"] for v in doc["flag_codes"].values()}) == len(qa.FLAGS)

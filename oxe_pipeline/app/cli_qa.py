@@ -19,16 +19,27 @@ from oxe_pipeline.stats import qa, qa_report
 @click.option("--json", "as_json", is_flag=True, help="Print the run summary as JSON.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @workers_option("Processes on this machine checking shards in parallel (the same output).")
-def qa_command(path, out, as_json, no_progress, workers):
+@click.option(
+    "--fail-on",
+    type=click.Choice(qa.SEVERITIES),
+    help="Exit with code 1 when any episode carries a flag of this severity or higher "
+    "(CI gating; each flag's code and severity are in oxe_qa.json).",
+)
+def qa_command(path, out, as_json, no_progress, workers, fail_on):
     """Flag episodes of a standardized dataset (or of every dataset in a data dir): idle
     stretches, duplicates (within and across datasets), outlier actions, a gripper that never
     changes, blank or frozen camera frames, placeholder instructions, episodes of 1-2 steps.
 
     Writes oxe_qa.json and oxe_qa.parquet per dataset and qa_summary.txt / qa_summary.png."""
     summary = qa.run_qa(path, out=out, progress=not no_progress, workers=workers)
+    failing = qa.flags_at_least(summary, fail_on) if fail_on else {}
     if as_json:
-        echo_json(summary)
-        return
-    click.echo(qa_report.summary_text(summary, qa.FLAGS), nl=False)
-    click.echo(f"summary: {summary['summary_text']}, {summary['summary_plot']}")
-    click.echo(f"took {summary['seconds']:.1f} s")
+        echo_json({**summary, "failed_on": failing} if fail_on else summary)
+    else:
+        click.echo(qa_report.summary_text(summary, qa.FLAGS), nl=False)
+        click.echo(f"summary: {summary['summary_text']}, {summary['summary_plot']}")
+        click.echo(f"took {summary['seconds']:.1f} s")
+    if failing:
+        found = ", ".join(f"{f} ({qa.FLAG_CODES[f][0]}): {n} episodes" for f, n in failing.items())
+        click.echo(f"qa failed on {fail_on} or worse: {found}", err=True)
+        raise SystemExit(1)

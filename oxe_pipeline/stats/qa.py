@@ -6,7 +6,7 @@ shard order, runs the checks of ``qa_checks`` and writes, per dataset, ``oxe_qa.
 ``qa_summary.txt`` / ``qa_summary.png``. The JSON is the contract other code reads::
 
     {"qa_version": 1, "dataset": NAME, "fingerprint": FP, "declared": ["no_language", ...],
-     "thresholds": {...},
+     "flag_codes": {flag: {"code": "QA001", "severity": "warning"}}, "thresholds": {...},
      "summary": {"num_episodes": N, "num_steps": S, "flagged": {flag: episodes}, "idle_steps": n},
      "episodes": [{"split": "train", "index": i, "num_steps": T, "flags": [...],
                    "idle_steps": [[start, end], ...], "duplicate_of": null | "NAME/split/index"}]}
@@ -53,6 +53,32 @@ FLAGS = (
     "placeholder_instruction",
     "short",
 )
+# each flag's stable code and severity ("error": unusable for training as it is; "warning":
+# a curator should look; "info": often the data's nature), for reports and CI gating
+# (`oxe qa --fail-on SEVERITY`). Codes never change meaning; new flags get new codes.
+SEVERITIES = ("info", "warning", "error")
+FLAG_CODES = {
+    "idle": ("QA001", "warning"),
+    "duplicate": ("QA002", "warning"),
+    "outlier_action": ("QA003", "warning"),
+    "static_gripper": ("QA004", "info"),
+    "blank_frames": ("QA005", "error"),
+    "frozen_frames": ("QA006", "warning"),
+    "placeholder_instruction": ("QA007", "warning"),
+    "short": ("QA008", "error"),
+}
+
+
+def flags_at_least(summary: dict[str, Any], severity: str) -> dict[str, int]:
+    """Episodes flagged with a severity of at least ``severity``, per flag, over a run's
+    datasets (``run_qa``'s summary); empty when none."""
+    floor = SEVERITIES.index(severity)
+    out: dict[str, int] = {}
+    for flag, (_, sev) in FLAG_CODES.items():
+        n = summary["total"]["flagged"].get(flag, 0)
+        if SEVERITIES.index(sev) >= floor and n:
+            out[flag] = n
+    return out
 
 
 @dataclasses.dataclass
@@ -313,6 +339,7 @@ def qa_document(ds: DatasetQA) -> dict[str, Any]:
         "dataset": ds.name,
         "fingerprint": ds.fingerprint,
         "declared": list(ds.declared),
+        "flag_codes": {f: {"code": c, "severity": v} for f, (c, v) in FLAG_CODES.items()},
         "thresholds": checks.thresholds(),
         "summary": {
             "num_episodes": len(eps),
