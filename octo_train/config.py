@@ -127,3 +127,11 @@ class TrainConfig:
     def as_dict(self) -> dict[str, Any]:
         """The settings as a plain dict (run.json's ``train``)."""
         return dataclasses.asdict(self)
+
+
+# `oxe mix learn`'s default model and reference + proxy steps: the settings the demo found to
+# give good weights (docs/demo_runs.md: the dummy model at 300 + 150 steps starved a good
+# dataset; octo-micro at 800 + 800 left the bad one 36-39%, octo-mini 17.8%). `--model dummy
+# --reference-steps 300 --proxy-steps 150` is the quick setting.
+LEARN_MODEL = "octo-mini"
+LEARN_STEPS = (800, 800)

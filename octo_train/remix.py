@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from octo_train.config import ModelConfig, TrainConfig, model_config
+from octo_train.config import LEARN_MODEL, LEARN_STEPS, ModelConfig, TrainConfig, model_config
 from octo_train.data import prepare, spec_from_manifest
 from octo_train.learner import dummy_inputs, make_optimizer
 from octo_train.model import ModelSpec, Octo
@@ -50,9 +50,9 @@ class RemixConfig:
     mixture), so the default is 0.2. The reference runs twice as long as the proxy: excess loss
     is only informative where the reference has learned what can be learned."""
 
-    model: str = "dummy"
-    reference_steps: int = 300
-    proxy_steps: int = 150
+    model: str = LEARN_MODEL
+    reference_steps: int = LEARN_STEPS[0]
+    proxy_steps: int = LEARN_STEPS[1]
     batch_size: int = 16
     seed: int = 0
     step_size: float = 0.2

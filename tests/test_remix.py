@@ -151,3 +151,21 @@ def test_domain_excess_keeps_absent_domains():
         np.array([3.0, 0.0]), np.array([1.5, 1.5]), np.array([0, 0]), 1, [0]
     )
     assert noisy[0] == 0.0  # noise around the reference earns no excess
+
+
+def test_the_defaults_are_the_settings_shown_to_give_good_weights():
+    """`oxe mix learn` with no flags learns with the demo's settings (octo-mini, 800 + 800),
+    not the quick dummy model that starved a good dataset there."""
+    from click.testing import CliRunner
+
+    from oxe_pipeline.app.cli import main
+    from oxe_pipeline.app.demo_state import DEMO_LEARN_MODEL, DEMO_LEARN_STEPS
+
+    cfg = remix.RemixConfig()
+    assert (cfg.model, (cfg.reference_steps, cfg.proxy_steps)) == (
+        DEMO_LEARN_MODEL,
+        DEMO_LEARN_STEPS,
+    )
+    assert cfg.model != "dummy"
+    text = CliRunner().invoke(main, ["mix", "learn", "--help"]).output
+    assert "[default: octo-mini]" in text and "[default: 800; x>=1]" in text

@@ -7,6 +7,7 @@ from typing import Any
 
 import click
 
+from octo_train.config import LEARN_MODEL, LEARN_STEPS
 from oxe_pipeline.app import mix_learn
 from oxe_pipeline.app.cli_options import echo_json, parse_overrides
 from oxe_pipeline.stream import manifest as M
@@ -70,9 +71,18 @@ def mix_build(mixture, data_dir, out_path, overrides, as_json):
     type=click.Path(dir_okay=False),
     help="The learned mixture file (LEARNED.toml; .json and .png written beside it).",
 )
-@click.option("--model", default="dummy", show_default=True, help="Size of both policies.")
-@click.option("--reference-steps", type=click.IntRange(min=1), default=300, show_default=True)
-@click.option("--proxy-steps", type=click.IntRange(min=1), default=150, show_default=True)
+@click.option(
+    "--model",
+    default=LEARN_MODEL,
+    show_default=True,
+    help="Size of both policies (the default gives good weights; dummy is the quick setting).",
+)
+@click.option(
+    "--reference-steps", type=click.IntRange(min=1), default=LEARN_STEPS[0], show_default=True
+)
+@click.option(
+    "--proxy-steps", type=click.IntRange(min=1), default=LEARN_STEPS[1], show_default=True
+)
 @click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option(

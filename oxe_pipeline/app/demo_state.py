@@ -11,6 +11,7 @@ from typing import Any
 import click
 
 from mixtures.resolve import find_in_data_dir
+from octo_train.config import LEARN_MODEL, LEARN_STEPS
 
 DEMO_DATASETS = ("bridge_dataset", "fractal20220817_data", "taco_play")
 # what the demo's training runs compute (app/demo_train.py says why): fixed, never by a clock
@@ -20,10 +21,11 @@ DEMO_MODEL = "octo-micro"
 # four far below it, docs/demo_runs.md)
 DEMO_STEPS = 1500
 DEMO_CURATION_STEPS = 1500  # on the mixture with the bad dataset (demo_train says why)
-# `oxe mix learn`'s model and reference + proxy steps in the demo: octo-micro at 800 + 800 left
-# the bad dataset 36-39% (step size 0.2 or 1.0), octo-mini 17.8% (154 s against 75 s)
-DEMO_LEARN_MODEL = "octo-mini"
-DEMO_LEARN_STEPS = (800, 800)
+# `oxe mix learn`'s model and reference + proxy steps in the demo (its defaults): octo-micro at
+# 800 + 800 left the bad dataset 36-39% (step size 0.2 or 1.0), octo-mini 17.8% (154 s against
+# 75 s)
+DEMO_LEARN_MODEL = LEARN_MODEL
+DEMO_LEARN_STEPS = LEARN_STEPS
 DIRS = ("raw", "raw_eval", "std", "std_unaligned", "std_eval", "runs", "plots")
 
 
