@@ -78,3 +78,27 @@ def test_build_and_sample_print_json(mixed_data_dir, tmp_path):
     names = {s["name"] for s in report["shares"]}
     assert names == {d["name"] for d in built["datasets"]}
     assert abs(sum(s["realized"] for s in report["shares"]) - 1.0) < 1e-9
+
+
+def test_the_stream_defaults_to_the_stored_size_and_warns_when_it_would_upsample(
+    mixed_data_dir, tmp_path
+):
+    """The mixed data dir stores every primary camera at 64x64 and every wrist at 32x32: a
+    mixture that names no image_sizes streams them as stored (not at the 256x256 default);
+    one that asks for 128x128 is warned, per dataset, that the stream would upsample."""
+    from oxe_pipeline.stream import manifest
+
+    plain = tmp_path / "plain.toml"
+    plain.write_text('name = "plain"\n[[datasets]]\nname = "bridge_dataset"\n')
+    m = manifest.build_manifest(str(plain), mixed_data_dir)
+    assert m["stream"]["image_sizes"] == {"primary": [64, 64], "wrist": [32, 32]}
+    assert m["warnings"] == []
+    big = tmp_path / "big.toml"
+    big.write_text(
+        'name = "big"\n[[datasets]]\nname = "bridge_dataset"\n[[datasets]]\nname = "taco_play"\n'
+        "[stream]\nimage_sizes = {primary = [128, 128]}\n"
+    )
+    out = oxe("mix", "build", str(big), "--data-dir", mixed_data_dir, "--out", str(tmp_path / "m"))
+    assert out.returncode == 0, out.stderr
+    warned = [line for line in out.stderr.splitlines() if "upsampled" in line]
+    assert len(warned) == 2 and "stored at 64x64" in warned[0] and "128x128" in warned[0]

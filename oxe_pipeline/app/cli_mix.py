@@ -57,6 +57,8 @@ def mix_build(mixture, data_dir, out_path, overrides, as_json):
         )
     for e in m["excluded"]:
         click.secho(f"  excluded {e['name']}: {e['reason']}", fg="yellow")
+    for line in m.get("warnings", []):
+        click.secho(f"  warning: {line}", fg="yellow", err=True)
     for line in qa_removal_lines(m):
         click.echo(line)
 
@@ -201,4 +203,5 @@ def manifest_summary(m: dict[str, Any], path: str) -> dict[str, Any]:
         "proprio_dim": m["proprio_dim"],
         "action_encodings": m["action_encodings"],
         "stream": m["stream"],
+        "warnings": m.get("warnings", []),
     }

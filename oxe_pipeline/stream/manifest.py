@@ -114,7 +114,8 @@ def build_manifest(
 ) -> dict[str, Any]:
     """Resolve a mixture against ``data_dir`` (datasets must be converted there) -> manifest dict."""
     mixture = load_mixture(mixture_name_or_file)
-    settings = StreamSettings.from_dict(merge_stream(mixture.stream, stream))
+    given = merge_stream(mixture.stream, stream)
+    settings = StreamSettings.from_dict(given)
     res = resolve(mixture, data_dir, require_data=True)
     if not res.datasets:
         reasons = "; ".join(f"{n}: {r}" for n, r in res.excluded) or "the mixture is empty"
@@ -130,6 +131,13 @@ def build_manifest(
     if not datasets:
         reasons = "; ".join(f"{e['name']}: {e['reason']}" for e in excluded)
         raise OxeError(f"mixture {mixture.name}: no dataset left to train on ({reasons})")
+    # a camera the settings do not size streams at its stored size where every dataset agrees
+    named = set(given.get("image_sizes") or {})
+    agreed = stored_image_sizes([d["layout"] for d in datasets])
+    sizes = {**settings.image_sizes, **{r: v for r, v in agreed.items() if r not in named}}
+    settings = settings.replace(
+        image_sizes={r: v for r, v in sizes.items() if r in settings.image_sizes}
+    )
     total = sum(d["weight"] for d in datasets)
     for d in datasets:  # renormalized over what is left
         d["weight"] = d["weight"] / total
@@ -151,8 +159,36 @@ def build_manifest(
         "proprio_dim": proprio_dim,
         "action_encodings": sorted({d["action_encoding"] for d in datasets}),
         "stream": settings.as_dict(),
+        "warnings": upsampling_warnings(datasets, settings),
         "schema_version": schema.SCHEMA_VERSION,
     }
+
+
+def stored_image_sizes(layouts: list[dict[str, Any]]) -> dict[str, tuple[int, int]]:
+    """Camera role -> (h, w) for the roles every dataset stores at the same size (their
+    conversion layouts' ``image_sizes``)."""
+    out = {}
+    for role in schema.STREAMED_CAMERA_ROLES:
+        sizes = {tuple(lay.get("image_sizes", {}).get(role) or ()) for lay in layouts}
+        if len(sizes) == 1 and (size := sizes.pop()):
+            out[role] = (int(size[0]), int(size[1]))
+    return out
+
+
+def upsampling_warnings(datasets: list[dict[str, Any]], settings: StreamSettings) -> list[str]:
+    """One line per dataset and camera that the stream would decode larger than it is stored
+    (upsampled: more pixels, no more detail)."""
+    out = []
+    for d in datasets:
+        for role, (h, w) in settings.image_sizes.items():
+            stored = d["layout"].get("image_sizes", {}).get(role)
+            if stored and (h > stored[0] or w > stored[1]):
+                out.append(
+                    f"{d['name']}: its {role} camera is stored at {stored[0]}x{stored[1]} and "
+                    f"would be streamed at {h}x{w} (upsampled); set the mixture's [stream] "
+                    f"image_sizes = {{{role} = [{stored[0]}, {stored[1]}]}} to stream it as stored"
+                )
+    return out
 
 
 STATISTICS_KEYS = ("mean", "std", "min", "max", "q01", "q99", "mask")
