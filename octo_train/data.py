@@ -11,6 +11,7 @@ from octo_train.config import TrainConfig
 from octo_train.model import ModelSpec, model_inputs
 from oxe_pipeline.core.errors import OxeError
 from oxe_pipeline.stream import Stream
+from oxe_pipeline.stream.episodes import NoEpisodesError
 from oxe_pipeline.stream.manifest import settings_of
 
 Prepared = tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]
@@ -65,6 +66,6 @@ def validation_batches(
     try:
         with Stream(manifest, role="val", **kwargs) as s:
             return [prepare(next(s), spec, encoder) for _ in range(cfg.eval_batches)]
-    except Exception as exc:  # a mixture without held-out episodes: say so, train anyway
+    except NoEpisodesError as exc:  # a mixture without held-out episodes: say so, train anyway
         print(f"no validation: {exc}")
         return []

@@ -70,9 +70,9 @@ def _int_env(*names: str) -> int | None:
 
 
 def _distributed_started() -> bool:
-    from jax._src import distributed  # the public API has no "is initialized" query
+    import jax
 
-    return distributed.global_state.client is not None
+    return bool(jax.distributed.is_initialized())
 
 
 def topology() -> Topology:

@@ -31,19 +31,25 @@ def test_src_not_a_tfds_dir(tmp_path):
     )
 
 
-@pytest.mark.parametrize("size", ["0", "abc"])
-def test_bad_image_size(tmp_path, size):
+@pytest.mark.parametrize(
+    ("size", "says"),
+    [("0", "at least 8x8"), ("4x64", "at least 8x8"), ("abc", "use N or HxW"), ("9x", "N or HxW")],
+)
+def test_bad_image_size(generated_bridge, tmp_path, size, says):
+    """A real source, so only the size check can refuse it: exit 2 naming the option and
+    the rule, and nothing written."""
     out = oxe(
         "convert",
         "bridge_dataset",
         "--src",
-        str(tmp_path),
+        generated_bridge,
         "--out",
-        str(tmp_path),
+        str(tmp_path / "out"),
         "--image-size",
         size,
     )
-    assert out.returncode == 2
+    assert out.returncode == 2 and "--image-size" in out.stderr and says in out.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_generate_then_convert(tmp_path):

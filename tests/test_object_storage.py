@@ -212,6 +212,9 @@ def test_ranged_reads_and_atomic_objects(store):
     assert not files.exists(f"{data}/never")  # a failed write leaves no object
 
 
+BACKENDS = ("fsspec", "gcsfs", "s3fs", "boto3", "botocore", "aiobotocore", "google.cloud")
+
+
 def test_only_core_files_talks_to_object_stores():
     """The object-store backends are reached only through core.files."""
     from oxe_pipeline.core import paths
@@ -223,6 +226,7 @@ def test_only_core_files_talks_to_object_stores():
                 path = os.path.join(root, name)
                 if name.endswith(".py") and not path.endswith(os.path.join("core", "files.py")):
                     text = open(path).read()
-                    if any(f"import {m}" in text for m in ("fsspec", "gcsfs", "s3fs")):
+                    imports = [f"import {m}" for m in BACKENDS] + [f"from {m}" for m in BACKENDS]
+                    if any(form in text for form in imports):
                         talkers.append(path)
     assert talkers == []

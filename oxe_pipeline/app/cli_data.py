@@ -109,7 +109,7 @@ def convert(
     std = _load_standardizer(name, spec_file)
     options = conv.ConvertOptions(
         image_size=parse_size(image_size),
-        wrist_size=parse_size(wrist_size),
+        wrist_size=parse_size(wrist_size, "--wrist-size"),
         keep_image_size=keep_image_size,
         include_secondary=with_secondary,
         max_episodes=max_episodes,

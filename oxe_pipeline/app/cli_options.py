@@ -9,8 +9,9 @@ from typing import Any
 import click
 
 
-def parse_size(value: str | None) -> tuple[int, int] | None:
-    """``--image-size`` text -> (h, w): "256" -> (256, 256), "224x288" -> (224, 288); None stays."""
+def parse_size(value: str | None, option: str = "--image-size") -> tuple[int, int] | None:
+    """``--image-size`` text -> (h, w): "256" -> (256, 256), "224x288" -> (224, 288); None stays.
+    A bad value is a usage error (exit 2) naming ``option``."""
     if value is None:
         return None
     text = value.lower().replace(" ", "")
@@ -20,9 +21,11 @@ def parse_size(value: str | None) -> tuple[int, int] | None:
         else:
             h = w = int(text)
     except ValueError:
-        raise click.BadParameter(f"{value!r}: use N or HxW, e.g. 256 or 224x288") from None
+        raise click.BadParameter(
+            f"{value!r}: use N or HxW, e.g. 256 or 224x288", param_hint=option
+        ) from None
     if h < 8 or w < 8:
-        raise click.BadParameter(f"{value!r}: images must be at least 8x8")
+        raise click.BadParameter(f"{value!r}: images must be at least 8x8", param_hint=option)
     return h, w
 
 

@@ -24,6 +24,11 @@ from oxe_pipeline.stream import qa_masks, trajectory
 from oxe_pipeline.stream.manifest import StreamSettings
 from oxe_pipeline.stream.reads import EpisodeReads
 
+
+class NoEpisodesError(OxeError):
+    """A dataset has no episodes in the part asked for (e.g. no held-out episodes)."""
+
+
 OPEN_FILES = 32  # shard files a stream keeps open at most (all its datasets together)
 
 
@@ -106,7 +111,7 @@ class EpisodeIndex:
         self._own_files = open_files is None
         self.files = OpenFiles(16) if open_files is None else open_files
         if not entries:
-            raise OxeError(f"{path}: no {role} episodes (split {split})")
+            raise NoEpisodesError(f"{path}: no {role} episodes (split {split})")
 
     def __len__(self) -> int:
         return len(self.entries)
