@@ -44,6 +44,7 @@ class Resolution:
     mixture: Mixture
     datasets: list[ResolvedDataset]
     excluded: list[tuple[str, str]]
+    missing: list[str] = dataclasses.field(default_factory=list)  # named, not in the data dir
 
     @property
     def wrist_share(self) -> float:
@@ -108,6 +109,7 @@ def resolve(
     (for building a manifest) instead of falling back to the catalog (for inspecting)."""
     kept: list[ResolvedDataset] = []
     excluded: list[tuple[str, str]] = []
+    missing: list[str] = []
     entries = registry.entries()
     for item in mixture.datasets:
         entry = entries.get(item.name)
@@ -116,6 +118,7 @@ def resolve(
             continue
         if entry is None and (data_dir is None or find_in_data_dir(data_dir, item.name) is None):
             excluded.append((item.name, "unknown: no standardizer and not in the data dir"))
+            missing.append(item.name)
             continue
         if item.weight == 0:
             excluded.append((item.name, "multiplier 0"))
@@ -128,6 +131,7 @@ def resolve(
                     f"not found in {data_dir} (convert it first: oxe convert {item.name} ...)",
                 )
             )
+            missing.append(item.name)
             continue
         resolved = _from_data(item, path) if path else _from_catalog(item, entry)
         reason = _excluded_by_rules(mixture, resolved, entry)
@@ -141,7 +145,7 @@ def resolve(
             continue
         kept.append(resolved)
     if not kept:
-        return Resolution(mixture, kept, excluded)
+        return Resolution(mixture, kept, excluded, missing)
     if mixture.balance:
         weights = [d.multiplier * d.transitions for d in kept]
     else:
@@ -149,7 +153,7 @@ def resolve(
     total = sum(weights)
     for d, w in zip(kept, weights, strict=True):
         d.share = w / total if total > 0 else 0.0
-    return Resolution(mixture, kept, excluded)
+    return Resolution(mixture, kept, excluded, missing)
 
 
 def _from_data(item, path: str) -> ResolvedDataset:

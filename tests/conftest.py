@@ -102,5 +102,7 @@ def mixed_manifest(mixed_data_dir, session_dir) -> str:
             "[stream]\nshuffle_buffer = 300\nbatch_size = 4\nimage_sizes = {primary = [64, 64], wrist = [32, 32]}\n"
         )
     path = os.path.join(session_dir, "manifest.json")
-    manifest.write_manifest(manifest.build_manifest(mix, mixed_data_dir), path)
+    # kuka is named and not converted: left out on purpose (allow_missing)
+    m = manifest.build_manifest(mix, mixed_data_dir, allow_missing=True)
+    manifest.write_manifest(m, path)
     return path

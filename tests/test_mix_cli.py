@@ -7,19 +7,12 @@ from oxe_cli import oxe
 
 def test_build_then_sample_with_a_grid(mixed_data_dir, tmp_path):
     manifest = tmp_path / "m.json"
-    out = oxe(
-        "mix",
-        "build",
-        "rtx",
-        "--data-dir",
-        mixed_data_dir,
-        "--out",
-        str(manifest),
-        "--set",
-        "shuffle_buffer=200",
-        "--set",
-        'image_sizes={"primary": 64, "wrist": 32}',
-    )
+    args = ["mix", "build", "rtx", "--data-dir", mixed_data_dir, "--out", str(manifest)]
+    args += ["--set", "shuffle_buffer=200", "--set", 'image_sizes={"primary": 64, "wrist": 32}']
+    out = oxe(*args)  # rtx names kuka, which the data dir lacks: an error naming it
+    assert out.returncode == 2 and "kuka" in out.stderr and "--allow-missing" in out.stderr
+    assert not manifest.exists()
+    out = oxe(*args, "--allow-missing")
     assert out.returncode == 0, out.stderr
     assert "excluded kuka" in out.stdout and "bridge_dataset" in out.stdout
     m = json.loads(manifest.read_text())
@@ -38,6 +31,19 @@ def test_build_then_sample_with_a_grid(mixed_data_dir, tmp_path):
 
 def test_build_errors(tmp_path):
     out = oxe("mix", "build", "rtx", "--data-dir", str(tmp_path), "--out", str(tmp_path / "m.json"))
+    assert out.returncode == 2 and "11 of its datasets are not in" in out.stderr  # all of rtx
+    for name in ("fractal20220817_data", "bridge_dataset", "taco_play", "kuka"):
+        assert name in out.stderr
+    out = oxe(
+        "mix",
+        "build",
+        "rtx",
+        "--data-dir",
+        str(tmp_path),
+        "--out",
+        str(tmp_path / "m.json"),
+        "--allow-missing",
+    )
     assert out.returncode == 2 and "no dataset left to train on" in out.stderr
     out = oxe(
         "mix",
@@ -58,7 +64,16 @@ def test_build_and_sample_print_json(mixed_data_dir, tmp_path):
     settings = ("shuffle_buffer=100", 'image_sizes={"primary": 32, "wrist": 16}')
     sets = [arg for item in settings for arg in ("--set", item)]
     out = oxe(
-        "mix", "build", "rtx", "--data-dir", mixed_data_dir, "--out", str(manifest), *sets, "--json"
+        "mix",
+        "build",
+        "rtx",
+        "--data-dir",
+        mixed_data_dir,
+        "--out",
+        str(manifest),
+        *sets,
+        "--allow-missing",
+        "--json",
     )
     assert out.returncode == 0, out.stderr
     built = json.loads(out.stdout)

@@ -40,10 +40,18 @@ def mix():
     metavar="KEY=VALUE",
     help="Stream setting, e.g. --set shuffle_buffer=1000 (JSON values).",
 )
+@click.option(
+    "--allow-missing",
+    is_flag=True,
+    help="Leave out (and list) the datasets the mixture names that DATA_DIR lacks, instead of "
+    "failing.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable summary.")
-def mix_build(mixture, data_dir, out_path, overrides, as_json):
+def mix_build(mixture, data_dir, out_path, overrides, allow_missing, as_json):
     """Resolve MIXTURE (a name or a file) against DATA_DIR and write the training manifest."""
-    m = M.build_manifest(mixture, data_dir, parse_overrides(overrides))
+    m = M.build_manifest(
+        mixture, data_dir, parse_overrides(overrides), allow_missing=allow_missing
+    )
     M.write_manifest(m, out_path)
     if as_json:
         echo_json(manifest_summary(m, out_path))

@@ -110,13 +110,27 @@ class StreamSettings:
 
 
 def build_manifest(
-    mixture_name_or_file: str, data_dir: str, stream: dict[str, Any] | None = None
+    mixture_name_or_file: str,
+    data_dir: str,
+    stream: dict[str, Any] | None = None,
+    *,
+    allow_missing: bool = False,
 ) -> dict[str, Any]:
-    """Resolve a mixture against ``data_dir`` (datasets must be converted there) -> manifest dict."""
+    """Resolve a mixture against ``data_dir`` (datasets must be converted there) -> manifest dict.
+
+    A dataset the mixture names that is not in ``data_dir`` is an error listing every missing
+    one (a training run would silently lose it), unless ``allow_missing``: then it is left out
+    and listed in ``excluded``."""
     mixture = load_mixture(mixture_name_or_file)
     given = merge_stream(mixture.stream, stream)
     settings = StreamSettings.from_dict(given)
     res = resolve(mixture, data_dir, require_data=True)
+    if res.missing and not allow_missing:
+        raise OxeError(
+            f"mixture {mixture.name}: {len(res.missing)} of its datasets are not in {data_dir}: "
+            f"{', '.join(res.missing)} (convert them there first: oxe convert NAME --src SRC "
+            f"--out {data_dir}; or pass --allow-missing to build without them)"
+        )
     if not res.datasets:
         reasons = "; ".join(f"{n}: {r}" for n, r in res.excluded) or "the mixture is empty"
         raise OxeError(f"mixture {mixture.name}: no dataset left to train on ({reasons})")
