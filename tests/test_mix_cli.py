@@ -30,32 +30,14 @@ def test_build_then_sample_with_a_grid(mixed_data_dir, tmp_path):
 
 
 def test_build_errors(tmp_path):
-    out = oxe("mix", "build", "rtx", "--data-dir", str(tmp_path), "--out", str(tmp_path / "m.json"))
+    build = ["mix", "build", "rtx", "--data-dir", str(tmp_path), "--out", str(tmp_path / "m.json")]
+    out = oxe(*build)
     assert out.returncode == 2 and "11 of its datasets are not in" in out.stderr  # all of rtx
     for name in ("fractal20220817_data", "bridge_dataset", "taco_play", "kuka"):
         assert name in out.stderr
-    out = oxe(
-        "mix",
-        "build",
-        "rtx",
-        "--data-dir",
-        str(tmp_path),
-        "--out",
-        str(tmp_path / "m.json"),
-        "--allow-missing",
-    )
+    out = oxe(*build, "--allow-missing")
     assert out.returncode == 2 and "no dataset left to train on" in out.stderr
-    out = oxe(
-        "mix",
-        "build",
-        "rtx",
-        "--data-dir",
-        str(tmp_path),
-        "--out",
-        str(tmp_path / "m.json"),
-        "--set",
-        "windw=3",
-    )
+    out = oxe(*build, "--set", "windw=3")
     assert out.returncode == 2 and "did you mean 'window'" in out.stderr
 
 

@@ -49,9 +49,7 @@ def mix():
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable summary.")
 def mix_build(mixture, data_dir, out_path, overrides, allow_missing, as_json):
     """Resolve MIXTURE (a name or a file) against DATA_DIR and write the training manifest."""
-    m = M.build_manifest(
-        mixture, data_dir, parse_overrides(overrides), allow_missing=allow_missing
-    )
+    m = M.build_manifest(mixture, data_dir, parse_overrides(overrides), allow_missing=allow_missing)
     M.write_manifest(m, out_path)
     if as_json:
         echo_json(manifest_summary(m, out_path))
