@@ -99,6 +99,11 @@ def test_lasting_and_permanent_errors_name_the_object(monkeypatch):
 OBJECT = bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8))
 
 
+def fetch_from(path: str):
+    """The block reader's fetch for ``path``: ranged reads through core.files."""
+    return lambda start, length: files.read_range(path, start, length)
+
+
 @pytest.fixture(scope="module")
 def memory_object() -> str:
     path = f"memory://blocks-{uuid.uuid4().hex[:8]}/object.bin"
@@ -113,7 +118,7 @@ def memory_object() -> str:
     ops=st.lists(st.tuples(st.integers(-10, 5200), st.integers(-1, 1500)), max_size=12),
 )
 def test_block_reads_give_the_objects_bytes_at_any_seek(memory_object, block, ahead, ops):
-    with BlockReader(memory_object, len(OBJECT), block_bytes=block, ahead=ahead) as f:
+    with BlockReader(fetch_from(memory_object), len(OBJECT), block_bytes=block, ahead=ahead) as f:
         pos = 0
         for seek, n in ops:
             if seek >= 0:
@@ -127,7 +132,7 @@ def test_block_reads_give_the_objects_bytes_at_any_seek(memory_object, block, ah
 def test_a_scan_in_order_fetches_each_block_once(memory_object):
     with files.open_read(memory_object) as f:
         assert f.read() == OBJECT
-    with BlockReader(memory_object, len(OBJECT), block_bytes=512, ahead=3) as f:
+    with BlockReader(fetch_from(memory_object), len(OBJECT), block_bytes=512, ahead=3) as f:
         while f.read(100):
             pass
         assert f.requests == -(-len(OBJECT) // 512)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from oxe_pipeline.app.cli_options import echo_json, workers_option
-from oxe_pipeline.stats import qa, qa_report
+from oxe_pipeline.stats import qa, qa_episode, qa_report
 
 
 @click.command(name="qa")
@@ -21,7 +21,7 @@ from oxe_pipeline.stats import qa, qa_report
 @workers_option("Processes on this machine checking shards in parallel (the same output).")
 @click.option(
     "--fail-on",
-    type=click.Choice(qa.SEVERITIES),
+    type=click.Choice(qa_episode.SEVERITIES),
     help="Exit with code 1 when any episode carries a flag of this severity or higher "
     "(CI gating; each flag's code and severity are in oxe_qa.json).",
 )
@@ -32,7 +32,7 @@ def qa_command(path, out, as_json, no_progress, workers, fail_on):
 
     Writes oxe_qa.json and oxe_qa.parquet per dataset and qa_summary.txt / qa_summary.png."""
     summary = qa.run_qa(path, out=out, progress=not no_progress, workers=workers)
-    failing = qa.flags_at_least(summary, fail_on) if fail_on else {}
+    failing = qa_episode.flags_at_least(summary, fail_on) if fail_on else {}
     if as_json:
         echo_json({**summary, "failed_on": failing} if fail_on else summary)
     else:

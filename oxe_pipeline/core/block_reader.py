@@ -1,8 +1,9 @@
 """Sequential reads of an object at cloud latency: ``BlockReader``, the file object
 ``files.open_read`` gives for a URL.
 
-An object is read in blocks of ``BLOCK_BYTES``, each one ranged request (``files.read_range``:
-retried on transient faults, a persistent one a ``StorageError`` naming the object). While a
+An object is read in blocks of ``BLOCK_BYTES``, each one ranged request (``fetch``, which
+``files.open_read`` makes ``files.read_range``: retried on transient faults, a persistent one
+a ``StorageError`` naming the object). While a
 reader goes through an object in order, the next ``BLOCKS_AHEAD`` blocks are fetched
 concurrently ahead of it, so a scan of a large shard waits out one request's latency, not one
 per block. A seek elsewhere (reading record headers across large records) fetches only the
@@ -14,19 +15,25 @@ from __future__ import annotations
 
 import concurrent.futures
 import io
+from collections.abc import Callable
 
 BLOCK_BYTES = 8 << 20
 BLOCKS_AHEAD = 4
 
 
 class BlockReader(io.RawIOBase):
-    """A read-only, seekable binary file over the object at ``path`` of ``size`` bytes."""
+    """A read-only, seekable binary file over an object of ``size`` bytes whose byte range
+    ``[start, start + length)`` ``fetch(start, length)`` returns."""
 
     def __init__(
-        self, path: str, size: int, block_bytes: int = BLOCK_BYTES, ahead: int = BLOCKS_AHEAD
+        self,
+        fetch: Callable[[int, int], bytes],
+        size: int,
+        block_bytes: int = BLOCK_BYTES,
+        ahead: int = BLOCKS_AHEAD,
     ):
         super().__init__()
-        self.path, self.size = path, int(size)
+        self.fetch, self.size = fetch, int(size)
         self.block_bytes, self.ahead = max(1, int(block_bytes)), max(0, int(ahead))
         self.requests = 0  # ranged requests made
         self._pos = 0
@@ -87,11 +94,9 @@ class BlockReader(io.RawIOBase):
         return self._blocks[b].result()
 
     def _fetch(self, b: int) -> bytes:
-        from oxe_pipeline.core import files
-
         start = b * self.block_bytes
         self.requests += 1
-        return files.read_range(self.path, start, min(self.block_bytes, self.size - start))
+        return self.fetch(start, min(self.block_bytes, self.size - start))
 
     def close(self) -> None:
         if not self.closed:

@@ -30,6 +30,7 @@ import uuid
 from collections.abc import Callable, Iterator
 from typing import IO, Any
 
+from oxe_pipeline.core.block_reader import BlockReader
 from oxe_pipeline.core.errors import StorageError
 
 URL_SCHEMES = ("gs", "gcs", "s3", "memory")
@@ -249,9 +250,7 @@ def open_read(path: str) -> IO[bytes]:
     next ones fetched concurrently while it is read in order (``block_reader.py``)."""
     if not is_url(path):
         return open(path, "rb")  # noqa: SIM115 (the caller closes it)
-    from oxe_pipeline.core.block_reader import BlockReader
-
-    return BlockReader(path, size(path))
+    return BlockReader(lambda start, length: read_range(path, start, length), size(path))
 
 
 def read_bytes(path: str) -> bytes:
