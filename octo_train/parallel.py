@@ -156,16 +156,6 @@ def place_batch(tree, mesh):
     )
 
 
-def to_host(tree):
-    """Global arrays -> numpy on this process (replicated or gathered from every process)."""
-    import jax
-    from jax.experimental import multihost_utils
-
-    if jax.process_count() == 1:
-        return jax.tree_util.tree_map(np.asarray, jax.device_get(tree))
-    return multihost_utils.process_allgather(tree, tiled=True)
-
-
 @dataclasses.dataclass(frozen=True)
 class ParallelConfig:
     """How a run spreads: a multi-process run's coordinator (HOST:PORT), process count and this

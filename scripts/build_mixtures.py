@@ -15,7 +15,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from mixtures.mixture import named_mixture_texts  # noqa: E402
+from mixtures.mixture import named_mixture_texts
 
 
 def main() -> None:

@@ -217,3 +217,44 @@ def test_cli_imports_no_heavy_library():
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert proc.stdout.strip() == "[]", f"importing the CLI loads {proc.stdout.strip()}"
+
+
+def _is_command(node: ast.AST) -> bool:
+    """A click command or group: registered by its decorator, never called by name."""
+    return any(
+        "command" in ast.unparse(d) or "group" in ast.unparse(d)
+        for d in getattr(node, "decorator_list", [])
+    )
+
+
+def test_no_public_function_or_class_is_dead_code():
+    """Every public top-level function and class of the packages is used somewhere (code,
+    tests, benchmarks or scripts) besides its own definition."""
+    import re
+
+    texts = {}
+    for top in (
+        "oxe_pipeline",
+        "octo_train",
+        "standardizers",
+        "mixtures",
+        "tests",
+        "benchmarks",
+        "scripts",
+    ):
+        for root, _, names in os.walk(os.path.join(paths.REPO_ROOT, top)):
+            for name in names:
+                if name.endswith(".py"):
+                    with open(os.path.join(root, name)) as f:
+                        texts[os.path.join(root, name)] = f.read()
+    dead = []
+    for path, module in _sources().items():
+        for node in ast.parse(texts[path]).body:
+            if not isinstance(node, (ast.FunctionDef, ast.ClassDef)) or node.name.startswith("_"):
+                continue
+            if _is_command(node):
+                continue
+            word = re.compile(rf"\b{node.name}\b")
+            if sum(len(word.findall(t)) for t in texts.values()) <= 1:
+                dead.append(f"{module}.{node.name} (line {node.lineno})")
+    assert not dead, f"defined and never used: {dead}"

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 
@@ -80,7 +79,3 @@ def mixture_report(resolution) -> str:
     for name, reason in r.excluded:
         lines.append(f"  excluded {name}: {reason}")
     return "\n".join(lines)
-
-
-def default_plot_name(path: str, kind: str) -> str:
-    return os.path.join(path, f"{kind}.png")

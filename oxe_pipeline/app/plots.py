@@ -72,25 +72,3 @@ def plot_mixture_shares(rows: list[dict[str, Any]], path: str, title: str = "") 
     ax.set_title(title)
     ax.axis("equal")
     return figures.save_figure(fig, path)
-
-
-def plot_action_comparison(
-    before: dict[str, np.ndarray], after: dict[str, np.ndarray], path: str, dims=(0, 2, 6)
-) -> str:
-    """Histograms of chosen action dims per dataset, raw (before) vs standardized (after)."""
-    plt = figures.pyplot()
-    names = list(after)
-    fig, axes = plt.subplots(2, len(dims), figsize=(4 * len(dims), 6))
-    for j, d in enumerate(dims):
-        for row, (label, data) in enumerate((("raw", before), ("standardized", after))):
-            ax = axes[row, j]
-            for name in names:
-                values = data.get(name)
-                if values is None or values.shape[1] <= d:
-                    continue
-                ax.hist(values[:, d], bins=30, alpha=0.5, label=name, density=True)
-            ax.set_title(f"{label}: {ACTION_LABELS[d] if d < 7 else d}", fontsize=9)
-            ax.tick_params(labelsize=7)
-    axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
-    return figures.save_figure(fig, path)

@@ -249,7 +249,7 @@ def open_read(path: str) -> IO[bytes]:
     """A binary file object for reading; an object is read in blocks of ranged requests, the
     next ones fetched concurrently while it is read in order (``block_reader.py``)."""
     if not is_url(path):
-        return open(path, "rb")  # noqa: SIM115 (the caller closes it)
+        return open(path, "rb")  # the caller closes it
     return BlockReader(lambda start, length: read_range(path, start, length), size(path))
 
 

@@ -191,32 +191,3 @@ def standard_features(layout: StandardLayout):
     return f.FeaturesDict(
         {"steps": f.Dataset(f.FeaturesDict(step)), "episode_metadata": f.FeaturesDict(metadata)}
     )
-
-
-def schema_table() -> list[tuple[str, str, str]]:
-    """The per-step and per-episode keys as (key, type, meaning) rows, for docs and `oxe --help`."""
-    rows = [
-        ("steps/observation/image_primary", "JPEG uint8 [256, 256, 3]", "third-person camera"),
-        ("steps/observation/image_secondary", "JPEG uint8 [256, 256, 3]", "optional second view"),
-        ("steps/observation/image_wrist", "JPEG uint8 [128, 128, 3]", "wrist camera"),
-        ("steps/observation/proprio", "float32 [P]", "proprioception, per dataset"),
-        ("steps/action", "float32 [7]", "dx dy dz droll dpitch dyaw gripper (1 open, 0 closed)"),
-        ("steps/language_instruction", "string", '"" when none'),
-        ("steps/is_first, is_last", "bool", "episode boundaries, always set"),
-        ("steps/is_terminal", "bool", "from the source"),
-        ("steps/reward, discount", "float32", "from the source (discount 1.0 if absent)"),
-        ("episode_metadata/has_image_<role>", "bool", "False: the frames are black padding"),
-        ("episode_metadata/has_language", "bool", "any non-empty instruction"),
-        ("episode_metadata/source_dataset", "string", "raw dataset name"),
-        ("episode_metadata/source_split", "string", "raw split"),
-        (
-            "episode_metadata/source_episode",
-            "string",
-            "raw file_path#episode_id (or record position)",
-        ),
-        ("episode_metadata/source_index", "int64", "position of the episode in its raw split"),
-        ("episode_metadata/standardizer", "string", "standardizer name"),
-        ("episode_metadata/standardizer_version", "string", "its version"),
-        ("episode_metadata/action_encoding", "string", "eef_delta, joint_position, ..."),
-    ]
-    return rows

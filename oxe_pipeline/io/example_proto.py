@@ -278,7 +278,7 @@ def _leaf_field(key: str, leaf, sequence: bool) -> Field:
         if leaf.encoder is not None:
             raise ProtoError(f"{key}: text with an encoder")
         return Field(key, BYTES, "object", (), sequence)
-    if type(leaf) not in (f.Tensor, f.Scalar) or leaf._encoding.value != "none":  # noqa: SLF001
+    if type(leaf) not in (f.Tensor, f.Scalar) or leaf._encoding.value != "none":
         raise ProtoError(f"{key}: {type(leaf).__name__} is not a plain tensor")
     shape = tuple(leaf.shape)
     if None in shape:

@@ -98,7 +98,7 @@ def _leaf_specs(feature, prefix: str) -> dict[str, FeatureSpec]:
         return out
     encoding = None
     if isinstance(feature, tfds.features.Image):
-        encoding = feature._encoding_format or "png"  # noqa: SLF001 (TFDS keeps it private)
+        encoding = feature._encoding_format or "png"  # TFDS keeps it private
     np_dtype = np.dtype(feature.np_dtype)  # never `.dtype`: that imports TensorFlow
     dtype = "string" if np_dtype == np.dtype(object) else np_dtype.name
     shape = tuple(feature.shape)
@@ -258,10 +258,10 @@ class EpisodeParser:
             features = self._features
             decoders: dict[str, Any] = {}
             for path, feat in _flatten_features(features["steps"].feature).items():
-                if isinstance(feat, tfds.features.Tensor) and feat._encoding.value != "none":  # noqa: SLF001
+                if isinstance(feat, tfds.features.Tensor) and feat._encoding.value != "none":
                     decoders[path] = feat
             # the public numpy parser has no getter
-            self._tfds = (features._example_parser_np, decoders)  # noqa: SLF001
+            self._tfds = (features._example_parser_np, decoders)
         return self._tfds
 
 
@@ -287,7 +287,7 @@ def serialize_episode(features, example: dict[str, Any]) -> bytes:
     which differs between processes; sorting the keys (``deterministic=True``) makes the same
     episode the same bytes in every run, so a resumed conversion equals an uninterrupted one."""
     encoded = features.encode_example(example)
-    proto = features._example_serializer.get_tf_example(encoded)  # noqa: SLF001 (no public getter)
+    proto = features._example_serializer.get_tf_example(encoded)  # no public getter
     return proto.SerializeToString(deterministic=True)
 
 

@@ -49,7 +49,7 @@ class OpenFiles:
             if f is None:
                 while len(self._files) >= self.limit:  # close first: never over the limit
                     self._files.popitem(last=False)[1].close()
-                f = self._files[path] = open(path, "rb")  # noqa: SIM115 (kept open, LRU-closed)
+                f = self._files[path] = open(path, "rb")  # kept open, LRU-closed
                 self.opened += 1
             else:
                 self._files.move_to_end(path)
