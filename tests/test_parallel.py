@@ -46,23 +46,49 @@ def test_one_and_two_devices_and_fsdp_give_the_same_losses():
     assert _close(one["losses"], two["losses"]) and _close(one["losses"], fsdp["losses"])
 
 
+def together(cmds: list[list[str]], env: dict, timeout: float = TIMEOUT_S) -> list[tuple]:
+    """Run the commands at once -> [(returncode, stdout, stderr)]. Waits for all within
+    ``timeout``; whatever happens (a failure, a timeout), none is left running after."""
+    procs = [
+        subprocess.Popen(c, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for c in cmds
+    ]
+    try:
+        outs = []
+        for p in procs:
+            stdout, stderr = p.communicate(timeout=timeout)
+            outs.append((p.returncode, stdout, stderr))
+            if p.returncode != 0:  # its partners would wait for it forever
+                break
+        return outs
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=10)
+
+
+def test_a_failed_pair_leaves_no_process_behind():
+    """One partner fails at once, the other would wait forever (as a process waits for its
+    coordinator): together() returns the failure and leaves no process running."""
+    import psutil
+
+    before = {c.pid for c in psutil.Process().children(recursive=True)}
+    cmds = [[sys.executable, "-c", "raise SystemExit(3)"]]
+    cmds.append([sys.executable, "-c", "import time; time.sleep(120)"])
+    outs = together(cmds, dict(os.environ), timeout=60)
+    assert outs[0][0] == 3 and len(outs) == 1
+    assert {c.pid for c in psutil.Process().children(recursive=True)} <= before
+
+
 def test_two_processes_train_together():
     port = str(free_port())
-    procs = [
-        subprocess.Popen(
-            [sys.executable, WORKER, "proc", str(i), "2", port],
-            env=_env(1),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-        )
-        for i in range(2)
-    ]
+    cmds = [[sys.executable, WORKER, "proc", str(i), "2", port] for i in range(2)]
     outs = []
-    for p in procs:
-        stdout, _ = p.communicate(timeout=TIMEOUT_S)
-        assert p.returncode == 0
+    for code, stdout, stderr in together(cmds, _env(1)):
+        assert code == 0, stderr[-3000:]
         outs.append(json.loads(stdout.strip().splitlines()[-1]))
+    assert len(outs) == 2
     assert outs[0]["devices"] == 2 and outs[0]["losses"] == outs[1]["losses"]
     assert _close(outs[0]["losses"], _run(1, "local")["losses"])
 
@@ -96,37 +122,11 @@ def test_oxe_train_over_devices_and_processes_and_resume_elsewhere(mixed_manifes
 
     shared = tmp_path / "two_processes"
     port = str(free_port())
-    procs = [
-        subprocess.Popen(
-            [
-                *OXE,
-                "train",
-                mixed_manifest,
-                "--out",
-                str(shared),
-                "--steps",
-                "4",
-                *TRAIN,
-                "--checkpoint-every",
-                "4",
-                "--coordinator",
-                f"127.0.0.1:{port}",
-                "--num-processes",
-                "2",
-                "--process-id",
-                str(i),
-            ],
-            env=_env(1),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        for i in range(2)
-    ]
-    for p in procs:
-        stdout, stderr = p.communicate(timeout=TIMEOUT_S)
-        assert p.returncode == 0, stderr
-    assert "in 2 process(es)" in stdout
+    run = [*OXE, "train", mixed_manifest, "--out", str(shared), "--steps", "4", *TRAIN]
+    run += ["--checkpoint-every", "4", "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2"]
+    outs = together([[*run, "--process-id", str(i)] for i in range(2)], _env(1))
+    assert len(outs) == 2 and all(code == 0 for code, _, _ in outs), outs[-1][2][-3000:]
+    assert "in 2 process(es)" in outs[-1][1]
     assert _close(_losses(straight)[:4], _losses(shared))
     _train(
         mixed_manifest, shared, 6, 1, "--resume"
