@@ -51,7 +51,12 @@ def main(argv: list[str]) -> None:
     for step in range(4):
         params, opt, metrics = learner.train_step(params, opt, step, *batch)
         losses.append(float(metrics["loss"]))
-    print(json.dumps({"devices": jax.device_count(), "losses": losses}))
+    leaves = jax.tree_util.tree_leaves(params)
+    split = [x for x in leaves if not x.sharding.is_fully_replicated]
+    # a split leaf's piece on one device holds 1/devices of its elements
+    pieces = [x.addressable_shards[0].data.size / x.size for x in split]
+    out = {"devices": jax.device_count(), "losses": losses, "leaves": len(leaves)}
+    print(json.dumps({**out, "sharded_leaves": len(split), "piece_fractions": pieces}))
 
 
 if __name__ == "__main__":

@@ -42,6 +42,10 @@ def test_one_and_two_devices_and_fsdp_give_the_same_losses():
     two = _run(2, "local")
     fsdp = _run(2, "local", "fsdp")
     assert one["devices"] == 1 and two["devices"] == 2 and fsdp["devices"] == 2
+    # FSDP really splits the large parameters (each device holds half of each), plain data
+    # parallelism none
+    assert two["sharded_leaves"] == 0 and fsdp["sharded_leaves"] > 0
+    assert fsdp["piece_fractions"] == [0.5] * fsdp["sharded_leaves"]
     assert one["losses"][-1] < one["losses"][0]  # it trains
     assert _close(one["losses"], two["losses"]) and _close(one["losses"], fsdp["losses"])
 
