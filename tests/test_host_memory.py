@@ -141,3 +141,33 @@ def test_the_fast_allocators_stop_refaulting_xlas_buffers(tmp_path, choice):
         pytest.skip("transparent huge pages are off on this machine")
     fast = float(_run(_FAULTS, tmp_path, {**_clean_env(), "OXE_ALLOCATOR": choice}, "fast"))
     assert fast < system / 10, (fast, system)
+
+
+@pytest.mark.parametrize(
+    "preload", ["/usr/lib/libjemalloc.so.2", "libmimalloc.so", "/usr/lib/gcc/libasan.so.8"]
+)
+@pytest.mark.parametrize("request_", ["auto", "glibc-hugetlb"])
+def test_a_users_own_allocator_or_sanitizer_preload_is_left_alone(preload, request_):
+    env = {"LD_PRELOAD": preload, "OXE_ALLOCATOR": request_}
+    changes = allocator_env(env, lambda: "libtc.so.4", lambda: "madvise")
+    assert "LD_PRELOAD" not in changes and "GLIBC_TUNABLES" not in changes
+    assert changes["OXE_ALLOCATOR_APPLIED"].startswith("preloaded:")
+
+
+def test_tcmalloc_recorded_but_not_loaded_is_reported_as_the_system_allocator(monkeypatch):
+    """This test process has no tcmalloc mapped: a record saying tcmalloc is not believed."""
+    monkeypatch.setenv("OXE_ALLOCATOR_APPLIED", "tcmalloc")
+    assert not host_memory.tcmalloc_loaded()
+    assert host_memory.current_allocator() == "system (tcmalloc did not load)"
+    monkeypatch.setenv("OXE_ALLOCATOR_APPLIED", "glibc-hugetlb")
+    assert host_memory.current_allocator() == "glibc-hugetlb"
+
+
+def test_the_opt_out_is_in_the_jax_verbs_help():
+    from click.testing import CliRunner
+
+    from oxe_pipeline.app.cli import main
+
+    for verb in (["train"], ["demo"], ["mix", "learn"]):
+        text = CliRunner().invoke(main, [*verb, "--help"]).output
+        assert "OXE_ALLOCATOR=system" in text, verb

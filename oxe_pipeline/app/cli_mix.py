@@ -9,7 +9,7 @@ import click
 
 from octo_train.config import LEARN_MODEL, LEARN_STEPS
 from oxe_pipeline.app import mix_learn
-from oxe_pipeline.app.cli_options import echo_json, parse_overrides
+from oxe_pipeline.app.cli_options import ALLOCATOR_NOTE, echo_json, parse_overrides
 from oxe_pipeline.stream import manifest as M
 from oxe_pipeline.stream import report as stream_report
 
@@ -69,7 +69,7 @@ def mix_build(mixture, data_dir, out_path, overrides, allow_missing, as_json):
         click.echo(line)
 
 
-@mix.command("learn")
+@mix.command("learn", epilog=ALLOCATOR_NOTE)
 @click.argument("mixture")
 @click.option("--data-dir", required=True, help="Where the mixture's standardized datasets are.")
 @click.option(

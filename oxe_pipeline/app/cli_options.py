@@ -64,3 +64,11 @@ def workers_option(help_text: str):
     return click.option(
         "--workers", type=click.IntRange(min=1), default=1, show_default=True, help=help_text
     )
+
+
+# the JAX verbs' help ends with this (their process restarts once with a faster allocator)
+ALLOCATOR_NOTE = (
+    "On Linux this command restarts itself once with a faster host allocator for XLA's buffers "
+    "(tcmalloc where installed, else glibc's huge pages); OXE_ALLOCATOR=system keeps the "
+    "system one, and a preloaded allocator or sanitizer of your own (LD_PRELOAD) is kept."
+)

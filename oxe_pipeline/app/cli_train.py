@@ -9,7 +9,7 @@ import sys
 import click
 
 from octo_train.config import SIZES
-from oxe_pipeline.app.cli_options import echo_json
+from oxe_pipeline.app.cli_options import ALLOCATOR_NOTE, echo_json
 from oxe_pipeline.app.demo_state import (
     DEMO_CURATION_STEPS,
     DEMO_LEARN_MODEL,
@@ -19,7 +19,7 @@ from oxe_pipeline.app.demo_state import (
 )
 
 
-@click.command()
+@click.command(epilog=ALLOCATOR_NOTE)
 @click.argument("manifest_path", type=click.Path(exists=True, dir_okay=False))
 @click.option(
     "--out", "run_dir", required=True, type=click.Path(file_okay=False), help="The run directory."
@@ -116,7 +116,7 @@ def train(manifest_path, run_dir, model, resume, init_from, as_json, **opts):
 _PARALLEL_KEYS = ("coordinator", "num_processes", "process_id", "shard_params", "accumulate")
 
 
-@click.command()
+@click.command(epilog=ALLOCATOR_NOTE)
 @click.option("--out", "out_dir", default="demo_out", show_default=True, type=click.Path())
 @click.option(
     "--minutes",

@@ -18,7 +18,10 @@ preference:
 Both must be in place when the process starts, so ``reexec_with_fast_allocator`` restarts the
 command (same argv) with them set, once. ``OXE_ALLOCATOR`` asks for one (``tcmalloc``,
 ``glibc-hugetlb``) or opts out (``system``); the choice made is recorded in
-``OXE_ALLOCATOR_APPLIED`` for the restarted process (and its children) to see.
+``OXE_ALLOCATOR_APPLIED`` for the restarted process (and its children) to see, and
+``current_allocator`` checks that a tcmalloc asked for did load. A user's own ``LD_PRELOAD``
+of an allocator or sanitizer (jemalloc, mimalloc, ASan, ...) is kept as it is: nothing is
+added to it.
 """
 
 from __future__ import annotations
@@ -34,6 +37,9 @@ CHOICES = ("auto", "tcmalloc", "glibc-hugetlb", "system")
 TCMALLOC_NAMES = ("tcmalloc_minimal", "tcmalloc")
 HUGETLB_TUNABLE = "glibc.malloc.hugetlb=1"
 QUIET = "TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD"
+# a user's own preloaded allocator or sanitizer is theirs to keep: nothing is added to it
+# (a preloaded tcmalloc is the allocator this module would choose: recorded as "tcmalloc")
+OWN_PRELOADS = ("jemalloc", "mimalloc", "hoard", "asan", "tsan", "msan", "lsan")
 
 
 def find_tcmalloc() -> str | None:
@@ -72,11 +78,14 @@ def allocator_env(
         raise ValueError(f"{ENV}={request!r}: use one of {', '.join(CHOICES)}")
     if environ.get(APPLIED) or request == "system" or not sys.platform.startswith("linux"):
         return {}
+    preload = environ.get("LD_PRELOAD", "")
+    own = next((name for name in OWN_PRELOADS if name in preload.lower()), None)
+    if own:
+        return {APPLIED: f"preloaded:{own}"}  # the user's choice, left as it is
     lib = find() if request in ("auto", "tcmalloc") else None
     if request == "tcmalloc" and not lib:
         raise ValueError(f"{ENV}=tcmalloc, but no tcmalloc library is installed")
     if lib:
-        preload = environ.get("LD_PRELOAD", "")
         if "tcmalloc" in preload:
             return {APPLIED: "tcmalloc"}
         return {
@@ -95,8 +104,23 @@ def allocator_env(
 
 
 def current_allocator() -> str:
-    """What this process runs with: "tcmalloc", "glibc-hugetlb", or "system" (not changed)."""
-    return os.environ.get(APPLIED) or "system"
+    """What this process runs with: "tcmalloc" (checked loaded), "glibc-hugetlb",
+    "preloaded:NAME" (the user's own LD_PRELOAD, left alone), or "system" (not changed, or
+    tcmalloc asked for and not loaded: then "system (tcmalloc did not load)")."""
+    applied = os.environ.get(APPLIED) or "system"
+    if applied == "tcmalloc" and not tcmalloc_loaded():
+        return "system (tcmalloc did not load)"
+    return applied
+
+
+def tcmalloc_loaded() -> bool:
+    """Whether a tcmalloc library is mapped into this process (Linux /proc/self/maps; True
+    where that cannot be read, as nothing says otherwise)."""
+    try:
+        with open("/proc/self/maps") as f:
+            return "tcmalloc" in f.read()
+    except OSError:
+        return True
 
 
 def reexec_with_fast_allocator(argv: list[str] | None = None) -> None:
