@@ -14,7 +14,7 @@ from typing import Any
 
 from mixtures.mixture import Mixture
 from oxe_pipeline import stats
-from oxe_pipeline.core import files
+from oxe_pipeline.core import files, schema
 from oxe_pipeline.io import catalog, rlds
 from standardizers import registry
 from standardizers.spec import Rejection, Standardizer
@@ -95,6 +95,23 @@ def find_in_data_dir(data_dir: str, name: str) -> str | None:
     return files.join(base, max(versions, key=_version_key))
 
 
+def _not_found(data_dir: str, name: str) -> str:
+    """Why NAME is not in DATA_DIR, and what to do: convert it, or publish a copy that lacks
+    only its commit marker (a dataset copied into a bucket with ordinary tools)."""
+    base = files.join(data_dir, name)
+    copies = []
+    if files.isdir(base):
+        for v in files.listdir(base):
+            if not v.startswith(".") and files.exists(files.join(base, v, "dataset_info.json")):
+                copies.append(files.join(base, v))
+    if copies:
+        return (
+            f"found {copies[-1]} without its commit marker ({schema.COMMIT_FILE}), as a copy "
+            f"made with gsutil or aws s3 cp is; check and publish it: oxe publish {copies[-1]}"
+        )
+    return f"not found in {data_dir} (convert it first: oxe convert {name} ...)"
+
+
 def _version_key(v: str):
     try:
         return tuple(int(p) for p in v.split("."))
@@ -125,12 +142,7 @@ def resolve(
             continue
         path = find_in_data_dir(data_dir, item.name) if data_dir else None
         if path is None and require_data:
-            excluded.append(
-                (
-                    item.name,
-                    f"not found in {data_dir} (convert it first: oxe convert {item.name} ...)",
-                )
-            )
+            excluded.append((item.name, _not_found(data_dir, item.name)))
             missing.append(item.name)
             continue
         resolved = _from_data(item, path) if path else _from_catalog(item, entry)

@@ -230,3 +230,41 @@ def test_only_core_files_talks_to_object_stores():
                     if any(form in text for form in imports):
                         talkers.append(path)
     assert talkers == []
+
+
+def test_a_dataset_copied_with_plain_tools_is_refused_then_published(store, raw_bridge, tmp_path):
+    """A local conversion copied into a bucket object by object with fsspec (as gsutil or aws
+    s3 cp would) has no commit marker: `oxe mix build` says what it found and how to publish
+    it; `oxe publish` checks the copy against its oxe_conversion.json and publishes it; a
+    copy with a changed shard is refused, naming the shard."""
+    import fsspec
+
+    local = local_conversion(raw_bridge, str(tmp_path / "local"), 3)
+    data = bucket(store, "copied")
+    fs = fsspec.filesystem(
+        store, skip_instance_cache=True, **({"token": "anon"} if store == "gs" else {})
+    )
+    remote = f"{data}/bridge_dataset/1.0.0"
+    for name in os.listdir(local):
+        fs.put_file(os.path.join(local, name), f"{remote.split('://', 1)[1]}/{name}")
+    mixture = tmp_path / "mix.toml"
+    mixture.write_text('name = "copied"\n[[datasets]]\nname = "bridge_dataset"\n')
+    build = ["mix", "build", str(mixture), "--data-dir", data, "--out", str(tmp_path / "m.json")]
+    out = oxe(*build)
+    assert out.returncode == 2 and "without its commit marker" in out.stderr
+    assert f"oxe publish {remote}" in out.stderr
+
+    shard = sorted(stats.shard_files(local))[0]
+    good = open(os.path.join(local, shard), "rb").read()
+    fs.pipe_file(f"{remote.split('://', 1)[1]}/{shard}", good[:-1] + bytes([good[-1] ^ 1]))
+    out = oxe("publish", remote)
+    assert out.returncode == 2 and shard in out.stderr and "SHA-256 differs" in out.stderr
+    assert not files.exists(files.join(remote, schema.COMMIT_FILE))
+
+    fs.pipe_file(f"{remote.split('://', 1)[1]}/{shard}", good)
+    out = oxe("publish", remote, "--json")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["already"] is False
+    out = oxe(*build)
+    assert out.returncode == 0, out.stderr
+    assert shard_hashes(remote) == shard_hashes(local)

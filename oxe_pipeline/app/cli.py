@@ -50,6 +50,7 @@ def main() -> None:
 
 for command in (
     cli_data.convert,
+    cli_data.publish,
     cli_data.inspect,
     cli_qa.qa_command,
     cli_data.datasets,

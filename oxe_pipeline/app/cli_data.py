@@ -276,3 +276,23 @@ def inspect(path, mixture, data_dir, as_json, plot, recompute):
             click.echo(inspection.dataset_report(ds, st, cached))
     if as_json:
         echo_json(docs if len(docs) > 1 else docs[0])
+
+
+@click.command()
+@click.argument("path")
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable summary.")
+def publish(path, as_json):
+    """Publish a standardized dataset copied into a bucket with ordinary tools (gsutil, aws s3
+    cp): check every shard against its oxe_conversion.json and record index, then write the
+    commit marker that readers wait for. PATH is DATA_DIR/NAME/VERSION."""
+    from oxe_pipeline.convert.publish_copy import publish_copied
+
+    result = publish_copied(path)
+    if as_json:
+        echo_json(result)
+    elif result["already"]:
+        click.echo(
+            f"{result['path']}: checked ({len(result['objects'])} objects); already published"
+        )
+    else:
+        click.echo(f"{result['path']}: checked {len(result['objects'])} objects; published")

@@ -126,10 +126,13 @@ def build_manifest(
     settings = StreamSettings.from_dict(given)
     res = resolve(mixture, data_dir, require_data=True)
     if res.missing and not allow_missing:
+        reasons = dict(res.excluded)
+        copies = [f"{n}: {reasons[n]}" for n in res.missing if "commit marker" in reasons[n]]
         raise OxeError(
             f"mixture {mixture.name}: {len(res.missing)} of its datasets are not in {data_dir}: "
             f"{', '.join(res.missing)} (convert them there first: oxe convert NAME --src SRC "
             f"--out {data_dir}; or pass --allow-missing to build without them)"
+            + "".join(f"; {c}" for c in copies)
         )
     if not res.datasets:
         reasons = "; ".join(f"{n}: {r}" for n, r in res.excluded) or "the mixture is empty"
