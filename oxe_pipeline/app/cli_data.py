@@ -14,6 +14,7 @@ from oxe_pipeline import convert as conv
 from oxe_pipeline import stats
 from oxe_pipeline.app import datasets_doc, inspection, plots
 from oxe_pipeline.app.cli_options import echo_json, parse_size, workers_option
+from oxe_pipeline.convert.publish_copy import publish_copied
 from oxe_pipeline.core import schema
 from oxe_pipeline.core.errors import OxeError, SpecError
 from oxe_pipeline.synth import samples
@@ -285,8 +286,6 @@ def publish(path, as_json):
     """Publish a standardized dataset copied into a bucket with ordinary tools (gsutil, aws s3
     cp): check every shard against its oxe_conversion.json and record index, then write the
     commit marker that readers wait for. PATH is DATA_DIR/NAME/VERSION."""
-    from oxe_pipeline.convert.publish_copy import publish_copied
-
     result = publish_copied(path)
     if as_json:
         echo_json(result)
