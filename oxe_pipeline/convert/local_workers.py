@@ -14,13 +14,13 @@ with this process's imports in milliseconds. For a cluster of machines, use ``--
 from __future__ import annotations
 
 import concurrent.futures
-import multiprocessing
 from collections.abc import Sequence
 
 from oxe_pipeline.convert.episode import EpisodeConverter
 from oxe_pipeline.convert.options import ConvertOptions
 from oxe_pipeline.convert.pieces import WorkPiece, convert_piece
 from oxe_pipeline.core.errors import OutputError
+from oxe_pipeline.core.local_pool import forked_pool
 
 _CONVERTER: list[EpisodeConverter] = []  # a worker's converter, set up once
 
@@ -53,10 +53,7 @@ def run_on_local_workers(
 ) -> None:
     """Convert every piece on ``workers`` forked processes; the first failure stops the rest
     (pieces not started are cancelled) and is raised, as a Beam runner raises a worker's."""
-    fork = multiprocessing.get_context("fork")
-    with concurrent.futures.ProcessPoolExecutor(
-        workers, mp_context=fork, initializer=_start_worker, initargs=(converter,)
-    ) as pool:
+    with forked_pool(workers, _start_worker, (converter,)) as pool:
         futures = [pool.submit(_convert, p, staging_dir, fingerprint) for p in pieces]
         try:
             for future in concurrent.futures.as_completed(futures):

@@ -20,10 +20,8 @@ sampled frames (``qa_checks.sampled_steps``) and runs of repeated frames.
 
 from __future__ import annotations
 
-import concurrent.futures
 import contextlib
 import dataclasses
-import multiprocessing
 import os
 import sys
 import time
@@ -34,6 +32,7 @@ import numpy as np
 
 from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import OutputError, OxeError, SpecError
+from oxe_pipeline.core.local_pool import forked_pool
 from oxe_pipeline.io import rlds
 from oxe_pipeline.stats import qa_checks as checks
 from oxe_pipeline.stats import qa_report
@@ -79,13 +78,11 @@ def qa_fingerprint(path: str) -> str:
 
 @contextlib.contextmanager
 def _workers(workers: int):
-    """None for one worker, else a pool of ``workers`` processes forked from this one (they
-    start with its imports in milliseconds; see convert/local_workers.py)."""
+    """None for one worker, else a pool of ``workers`` processes forked from this one."""
     if workers <= 1:
         yield None
         return
-    fork = multiprocessing.get_context("fork")
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=fork) as pool:
+    with forked_pool(workers) as pool:
         yield pool
 
 
