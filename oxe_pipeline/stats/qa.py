@@ -28,8 +28,6 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-
 from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import OutputError, OxeError, SpecError
 from oxe_pipeline.core.local_pool import forked_pool
@@ -40,8 +38,10 @@ from oxe_pipeline.stats.dataset import current_fingerprint, find_datasets
 from oxe_pipeline.stats.qa_episode import (  # re-exported: the flags are part of qa's contract
     FLAG_CODES,
     FLAGS,
+    EpisodeArrays,
     EpisodeQA,
     check_episode,
+    dataset_pass,
     declared_design,
 )
 
@@ -118,17 +118,7 @@ def scan_dataset(source: rlds.SourceDataset, path: str, out_dir: str, bar, pool=
             bar.set_description(f"qa {name}/{job[2]}")
             bar.update(len(parts[-1]))
     episodes = [record for part in parts for record, _ in part]
-    actions = [action for part in parts for _, action in part]
-    if actions:
-        width = {a.shape[1] for a in actions}
-        if len(width) > 1:
-            raise OxeError(f"dataset {name}: episodes have actions of widths {sorted(width)}")
-        motion = checks.action_dims(encoding, width.pop())[0]
-        lo, hi = checks.outlier_bounds(np.concatenate(actions), motion)
-        for record, action in zip(episodes, actions, strict=True):
-            record.outlier_steps = checks.outlier_steps(action, lo, hi)
-            if record.outlier_steps:
-                record.flags.add("outlier_action")
+    dataset_pass(name, encoding, episodes, [arrays for part in parts for _, arrays in part])
     return DatasetQA(name, path, qa_fingerprint(path), episodes, out_dir, declared)
 
 
@@ -152,17 +142,16 @@ def check_shard(
     encoding: str | None,
     declared: Sequence[str] = (),
     bar=None,
-) -> list[tuple[EpisodeQA, np.ndarray]]:
+) -> list[tuple[EpisodeQA, EpisodeArrays]]:
     """``check_episode`` over one shard's episodes (numbered from ``start`` in their split) ->
-    [(findings, actions float32 [T, A])] in shard order."""
+    [(findings, the arrays the dataset-level checks need)] in shard order."""
     parser = rlds.EpisodeParser(features)
     out = []
     if bar is not None:
         bar.set_description(f"qa {name}/{split}")
     for offset, data in enumerate(rlds.read_records(shard)):
         episode = parser.parse(data)
-        record, action = check_episode(episode, name, split, start + offset, encoding, declared)
-        out.append((record, action.astype(np.float32)))
+        out.append(check_episode(episode, name, split, start + offset, encoding, declared))
         if bar is not None:
             bar.update(1)
     return out

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from oxe_pipeline.core import schema
-from oxe_pipeline.core.errors import EpisodeError
+from oxe_pipeline.core.errors import EpisodeError, OxeError
 from oxe_pipeline.io import image_codec
 from oxe_pipeline.stats import qa_checks as checks
 
@@ -81,6 +81,14 @@ class EpisodeQA:
         }
 
 
+@dataclasses.dataclass
+class EpisodeArrays:
+    """What the dataset-level checks need of one episode, kept after its pass: the actions
+    float32 [T, A]."""
+
+    action: np.ndarray
+
+
 def _where(name: str, split: str, index: int, field: str | None, reason: str) -> EpisodeError:
     return EpisodeError(reason, dataset=name, split=split, episode=str(index), field=field)
 
@@ -125,11 +133,11 @@ def check_episode(
     index: int,
     encoding: str | None,
     declared: Sequence[str] = (),
-) -> tuple[EpisodeQA, np.ndarray]:
+) -> tuple[EpisodeQA, EpisodeArrays]:
     """Run every per-episode check on one read episode (``rlds.iter_episodes`` form).
 
-    Out: the findings (all flags but ``outlier_action`` and ``duplicate``, which need the whole
-    dataset or run) and the actions [T, A] for the dataset's action bounds. Raises
+    Out: the findings (all flags but the dataset-level ones of ``dataset_pass`` and
+    ``duplicate``, which needs the whole run) and the arrays ``dataset_pass`` needs. Raises
     EpisodeError naming the dataset, split, episode and field for unusable data."""
     steps, meta = episode["steps"], episode["episode_metadata"]
     action = _actions(steps, name, split, index)
@@ -164,4 +172,25 @@ def check_episode(
     if record.frozen_frames:
         flags.add("frozen_frames")
     record.key = key.digest()
-    return record, action
+    return record, EpisodeArrays(action.astype(np.float32))
+
+
+def dataset_pass(
+    name: str, encoding: str | None, episodes: Sequence[EpisodeQA], arrays: Sequence[EpisodeArrays]
+) -> dict[str, Any]:
+    """The checks that need a whole dataset, run once its episodes are checked: flags steps
+    outside the dataset's action bounds (``outlier_action``) on the records in place.
+    episodes and arrays: one per episode, in the same order. Out: dataset-level findings
+    (for the QA document). OxeError when the episodes' action widths differ."""
+    if not arrays:
+        return {}
+    width = {a.action.shape[1] for a in arrays}
+    if len(width) > 1:
+        raise OxeError(f"dataset {name}: episodes have actions of widths {sorted(width)}")
+    motion = checks.action_dims(encoding, width.pop())[0]
+    lo, hi = checks.outlier_bounds(np.concatenate([a.action for a in arrays]), motion)
+    for record, a in zip(episodes, arrays, strict=True):
+        record.outlier_steps = checks.outlier_steps(a.action, lo, hi)
+        if record.outlier_steps:
+            record.flags.add("outlier_action")
+    return {}
