@@ -84,9 +84,10 @@ class EpisodeQA:
 @dataclasses.dataclass
 class EpisodeArrays:
     """What the dataset-level checks need of one episode, kept after its pass: the actions
-    float32 [T, A]."""
+    float32 [T, A] and the proprio float32 [T, P] (None when the episode has none)."""
 
     action: np.ndarray
+    proprio: np.ndarray | None = None
 
 
 def _where(name: str, split: str, index: int, field: str | None, reason: str) -> EpisodeError:
@@ -172,7 +173,10 @@ def check_episode(
     if record.frozen_frames:
         flags.add("frozen_frames")
     record.key = key.digest()
-    return record, EpisodeArrays(action.astype(np.float32))
+    proprio = steps.get(schema.PROPRIO_KEY)
+    if proprio is not None:
+        proprio = np.asarray(proprio, np.float32).reshape(len(action), -1)
+    return record, EpisodeArrays(action.astype(np.float32), proprio)
 
 
 def dataset_pass(
