@@ -18,6 +18,8 @@ from oxe_pipeline.core.errors import EpisodeError, SpecError
 from oxe_pipeline.core.schema import ACTION_ENCODINGS, CAMERA_ROLES, as_text
 from standardizers import expr as E
 from standardizers.gripper import get_rule
+from standardizers.motion import ProprioPose
+from standardizers.rejection import Rejection as Rejection  # re-exported: registry entries
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,7 +109,8 @@ class Standardizer:
     ``episode_metadata/``); episodes where it is false are left out and counted (``num_filtered``);
     depth: role -> raw depth key, recorded for the datasheet (the standard schema carries no
     depth, as Octo's pretraining loads none); sources: where each convention comes from;
-    notes: what a curator should know.
+    notes: what a curator should know; motion: where the proprio holds the end-effector pose
+    (``standardizers.motion``; read by motion QA, decides no output byte; None: undeclared).
     """
 
     name: str
@@ -124,6 +127,7 @@ class Standardizer:
     keep_episode_if: str | None = None
     depth: dict[str, str] = dataclasses.field(default_factory=dict)
     notes: str = ""
+    motion: ProprioPose | None = dataclasses.field(default=None, repr=False)
 
     # ------------------------------------------------------------------ derived, cached views
     def expressions(self) -> dict[str, E.Expr]:
@@ -433,18 +437,3 @@ def _parse(dataset: str, part: str, text: str) -> E.Expr:
         except E.ExprError as exc:
             raise SpecError(f"{dataset}: {part}: {exc}") from None
     return _PARSED[text]
-
-
-@dataclasses.dataclass(frozen=True)
-class Rejection:
-    """A dataset deliberately not standardized, with the reason a curator needs.
-
-    category: ``no_images`` | ``not_eef`` (joint-space / navigation actions that do not map to
-    EEF deltas) | ``broken`` (known-broken raw data) | ``unusable`` (other).
-    """
-
-    name: str
-    category: str
-    reason: str
-    sources: tuple[str, ...] = ()
-    action_encoding: str | None = None

@@ -7,6 +7,7 @@ there sometimes differ from the OXE TFDS names (``aloha_mobile_dataset``, ``robo
 ``fmb_dataset``); each entry says which.
 """
 
+from standardizers.motion import JOINT_ACTIONS, GripperState, ProprioPose, Rotation
 from standardizers.spec import (
     Cameras,
     Gripper,
@@ -46,6 +47,9 @@ BRIDGE_OXE = Standardizer(
         "OpenVLA prefer); do not put both in one mixture. OpenVLA maps a secondary camera image_1 "
         "that this copy does not have."
     ),
+    motion=ProprioPose(  # the same state as bridge_dataset (facts row 3: xyz, euler, gripper)
+        position=(0, 1, 2), rotation=Rotation("euler", 3), gripper=GripperState(6, "open")
+    ),
 )
 
 DROID = Standardizer(
@@ -75,6 +79,9 @@ DROID = Standardizer(
         "OpenVLA also filters action chunks that are all zero (zero_action_filter) and randomly "
         "swaps the two exterior cameras; neither is a standardization and neither is done here. "
         "The available spec is partial: action_dict's layout is taken from the transform."
+    ),
+    motion=ProprioPose(  # DROID: cartesian_position = xyz + euler (6), gripper_position 1 = closed
+        position=(0, 1, 2), rotation=Rotation("euler", 3), gripper=GripperState(6, "closed")
     ),
 )
 
@@ -108,6 +115,10 @@ FMB = Standardizer(
         "0.1.0. The raw action is an EEF velocity; the gripper's direction is not published, so the "
         "rule is as_is (1 = open assumed) and values outside [0, 1] fail conversion."
     ),
+    motion=ProprioPose(
+        position=(0, 1, 2),
+        why_not="eef_pose's rotation format and the gripper pose's polarity are not published",
+    ),
 )
 
 ROBO_SET = Standardizer(
@@ -128,6 +139,7 @@ ROBO_SET = Standardizer(
         CATALOG,
     ),
     notes="Joint-position actions (registered as roboset there); mixtures of EEF data should filter it out.",
+    motion=JOINT_ACTIONS,
 )
 
 ALOHA_MOBILE = Standardizer(
@@ -154,6 +166,7 @@ ALOHA_MOBILE = Standardizer(
         "velocity dims (14:16) are not kept. Grippers as stored (direction unpublished); values "
         "outside [0, 1] fail conversion. 50 Hz subsampled to 10 Hz."
     ),
+    motion=JOINT_ACTIONS,
 )
 
 ALL = [BRIDGE_OXE, DROID, FMB, ROBO_SET, ALOHA_MOBILE]

@@ -6,11 +6,13 @@ Conventions (camera keys, action layout, gripper rule, proprio, language source)
 octo-models/octo@241fb35 (summarised row by row in shared/reference/oxe_standardization_facts.md,
 "The 25 datasets of oxe_magic_soup"); raw keys and shapes come from the feature specs in the
 project catalog (oxe_pipeline/io/catalog, built from shared/data/oxe_catalog/oxe_feature_specs.json).
-Where we differ from Octo, the entry's ``notes`` say so.
+Where we differ from Octo, the entry's ``notes`` say so. Motion declarations: the facts table's
+ProprioEncoding column and the TFDS feature descriptions in the catalog, as in ``octo_rtx``.
 """
 
 from standardizers.datasets import octo_rtx
 from standardizers.datasets.octo_rtx import OBS_LANGUAGE, octo_sources
+from standardizers.motion import GripperState, ProprioPose, Rotation, not_checkable
 from standardizers.spec import Cameras, Gripper, Standardizer, eef_delta
 
 LANGUAGE_TABLE = Standardizer(
@@ -27,6 +29,9 @@ LANGUAGE_TABLE = Standardizer(
     language="codepoints(observation/instruction)",
     sources=octo_sources("12 language_table"),
     notes="The instruction is stored as int32 unicode codepoints, cut at the first NUL.",
+    motion=ProprioPose(  # TFDS: effector_translation is the 2-D (x, y) effector position
+        position=(0, 1, None), why_not="a planar pusher: no z, rotation or gripper"
+    ),
 )
 
 STANFORD_HYDRA = Standardizer(
@@ -43,6 +48,11 @@ STANFORD_HYDRA = Standardizer(
     language=None,
     sources=octo_sources("13 stanford_hydra_dataset_converted_externally_to_rlds"),
     notes="Language blanked as in Octo.",
+    motion=ProprioPose(  # TFDS: state = xyz (3), quaternion (4), euler (3), joints, gripper (3)
+        position=(0, 1, 2),
+        rotation=Rotation("euler", 3),
+        why_not="the polarity of the gripper state state[-3] is not published",
+    ),
 )
 
 AUSTIN_BUDS = Standardizer(
@@ -59,6 +69,9 @@ AUSTIN_BUDS = Standardizer(
     language=None,
     sources=octo_sources("14 austin_buds_dataset_converted_externally_to_rlds"),
     notes="Language blanked as in Octo.",
+    motion=ProprioPose(  # TFDS: state = 7 joint angles, gripper position, EE matrix (16)
+        gripper=GripperState(7, "open"), why_not="state[0:7] are joint angles (facts row 14: JOINT)"
+    ),
 )
 
 NYU_FRANKA_PLAY = Standardizer(
@@ -76,6 +89,9 @@ NYU_FRANKA_PLAY = Standardizer(
     language=None,
     sources=octo_sources("15 nyu_franka_play_dataset_converted_externally_to_rlds"),
     notes="The 15-D raw action holds joint velocities first; the EEF delta is action[-8:-2]. Language blanked as in Octo.",
+    motion=ProprioPose(  # TFDS: state = 7 joint angles, EE xyz (3), EE rpy (3)
+        position=(0, 1, 2), rotation=Rotation("euler", 3), why_not="no gripper state in the proprio"
+    ),
 )
 
 FURNITURE_BENCH = Standardizer(
@@ -92,6 +108,9 @@ FURNITURE_BENCH = Standardizer(
     language="language_instruction",
     sources=octo_sources("16 furniture_bench_dataset_converted_externally_to_rlds"),
     notes="Rotation is a quaternion (x, y, z, w) in the raw action, converted to euler like Octo (tensorflow_graphics).",
+    motion=ProprioPose(  # facts row 16: state[:7] = xyz + quaternion (POS_QUAT), state[-1] the width
+        position=(0, 1, 2), rotation=Rotation("quat_xyzw", 3), gripper=GripperState(7, "open")
+    ),
 )
 
 UCSD_KITCHEN = Standardizer(
@@ -106,6 +125,9 @@ UCSD_KITCHEN = Standardizer(
     language="language_instruction",
     sources=octo_sources("17 ucsd_kitchen_dataset_converted_externally_to_rlds"),
     notes="Octo drops the last raw action dim and keeps the gripper as stored (1 = open).",
+    motion=not_checkable(
+        "state[0:7] are joint angles (TFDS: 21-D joint states; facts row 17: JOINT)"
+    ),
 )
 
 AUSTIN_SAILOR = Standardizer(
@@ -122,6 +144,9 @@ AUSTIN_SAILOR = Standardizer(
     language=None,
     sources=octo_sources("18 austin_sailor_dataset_converted_externally_to_rlds"),
     notes="Language blanked as in Octo.",
+    motion=ProprioPose(  # TFDS: state = EE pos (3), EE quat, gripper (its opening width)
+        position=(0, 1, 2), rotation=Rotation("quat_xyzw", 3), gripper=GripperState(7, "open")
+    ),
 )
 
 AUSTIN_SIRIUS = Standardizer(
@@ -138,6 +163,10 @@ AUSTIN_SIRIUS = Standardizer(
     language=None,
     sources=octo_sources("19 austin_sirius_dataset_converted_externally_to_rlds"),
     notes="Language blanked as in Octo.",
+    motion=ProprioPose(  # TFDS: state = 7 joint states + the gripper (the facts say POS_QUAT)
+        gripper=GripperState(7, "open"),
+        why_not="state[0:7] are joint angles by the TFDS description",
+    ),
 )
 
 BC_Z = Standardizer(
@@ -155,6 +184,9 @@ BC_Z = Standardizer(
     language=OBS_LANGUAGE,
     sources=octo_sources("20 bc_z"),
     notes="The rotation is an axis-angle residual, used as the rotation delta as Octo does (close to euler for small angles).",
+    motion=ProprioPose(  # TFDS: present/xyz, present/axis_angle, sensed_close (1 = closed)
+        position=(0, 1, 2), rotation=Rotation("axis_angle", 3), gripper=GripperState(6, "closed")
+    ),
 )
 
 DLR_EDAN = Standardizer(
@@ -168,6 +200,11 @@ DLR_EDAN = Standardizer(
     proprio="observation/state",
     language="language_instruction",
     sources=octo_sources("21 dlr_edan_shared_control_converted_externally_to_rlds"),
+    motion=ProprioPose(  # TFDS: state = EEF xyz (3), yaw/pitch/roll from scipy as_euler("zxy")
+        position=(0, 1, 2),
+        why_not="the orientation is scipy euler 'zxy', a convention this check does not read; "
+        "state[6] is not described",
+    ),
 )
 
 IAMLAB_CMU_PICKUP_INSERT = Standardizer(
@@ -184,6 +221,10 @@ IAMLAB_CMU_PICKUP_INSERT = Standardizer(
     language="language_instruction",
     sources=octo_sources("22 iamlab_cmu_pickup_insert_converted_externally_to_rlds"),
     notes="Rotation is a quaternion (x, y, z, w) in the raw action, converted to euler like Octo.",
+    motion=not_checkable(
+        "state[0:7] are joint angles (TFDS; facts row 22: JOINT); the polarity of the gripper "
+        "status state[7] is not published"
+    ),
 )
 
 UTAUSTIN_MUTEX = Standardizer(
@@ -200,6 +241,9 @@ UTAUSTIN_MUTEX = Standardizer(
     language=None,
     sources=octo_sources("23 utaustin_mutex"),
     notes="Language blanked as in Octo.",
+    motion=ProprioPose(  # TFDS: state = 7 joint angles, gripper position, EE matrix (16)
+        gripper=GripperState(7, "open"), why_not="state[0:7] are joint angles (facts row 23: JOINT)"
+    ),
 )
 
 BERKELEY_FANUC = Standardizer(
@@ -216,6 +260,11 @@ BERKELEY_FANUC = Standardizer(
     proprio="concat(observation/state[0:6], observation/state[6:7])",
     language="language_instruction",
     sources=octo_sources("24 berkeley_fanuc_manipulation"),
+    motion=ProprioPose(  # TFDS: state = 6 joint angles, gripper status; Octo inverts it: 1 = closed
+        gripper=GripperState(6, "closed"),
+        why_not="state[0:6] are joint angles (facts row 24: JOINT); the gripper action is derived "
+        "from this state, so its check is circular",
+    ),
 )
 
 CMU_STRETCH = Standardizer(
@@ -229,6 +278,10 @@ CMU_STRETCH = Standardizer(
     proprio="concat(observation/state[0:3], zeros(3), observation/state[-1])",
     language="language_instruction",
     sources=octo_sources("25 cmu_stretch"),
+    motion=ProprioPose(  # facts row 25: POS_EULER; TFDS: "3x robot joint angles/ee pos, gripper"
+        position=(0, 1, 2),
+        why_not="no rotation (zeros, as Octo); the polarity of the gripper position is not published",
+    ),
 )
 
 ALL = [

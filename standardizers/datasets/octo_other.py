@@ -8,13 +8,15 @@ the stored values really lie in [0, 1] and fails naming the episode if they do n
 letting another convention through silently.
 """
 
-from standardizers.spec import (
-    Cameras,
-    Gripper,
-    Standardizer,
-    eef_delta,
-    joint_position,
+from standardizers.motion import (
+    JOINT_ACTIONS,
+    NO_PROPRIO,
+    GripperState,
+    ProprioPose,
+    Rotation,
+    unpublished,
 )
+from standardizers.spec import Cameras, Gripper, Standardizer, eef_delta, joint_position
 
 OCTO = "octo-models/octo@241fb35 oxe_dataset_configs.py + oxe_standardization_transforms.py"
 FACTS = "shared/reference/oxe_standardization_facts.md, 'other 33 transforms' row"
@@ -51,6 +53,7 @@ COLUMBIA_PUSHT = Standardizer(
     proprio="observation/robot_state",
     language="observation/natural_language_instruction",
     sources=_sources("columbia_cairlab_pusht_real"),
+    motion=ProprioPose(position=(0, 1, None), why_not="robot_state is the EE x, y (TFDS)"),
 )
 
 STANFORD_KUKA_MULTIMODAL = Standardizer(
@@ -66,6 +69,9 @@ STANFORD_KUKA_MULTIMODAL = Standardizer(
     language=LANG,
     sources=_sources("stanford_kuka_multimodal_dataset_converted_externally_to_rlds"),
     notes="Translation only (4-D raw action): rotation deltas are zero.",
+    motion=ProprioPose(  # ee_position first (the facts table's proprio)
+        position=(0, 1, 2), why_not="ee_orientation's format is not published; no rotation action"
+    ),
 )
 
 NYU_ROT = Standardizer(
@@ -77,6 +83,7 @@ NYU_ROT = Standardizer(
     proprio="observation/state",
     language=LANG,
     sources=_sources("nyu_rot_dataset_converted_externally_to_rlds"),
+    motion=unpublished(),
 )
 
 MANISKILL = Standardizer(
@@ -90,6 +97,9 @@ MANISKILL = Standardizer(
     language=LANG,
     sources=_sources("maniskill_dataset_converted_externally_to_rlds"),
     notes="Simulated. Octo leaves the action untouched; values outside [0, 1] in the gripper fail conversion.",
+    motion=ProprioPose(  # tcp_pose = p, q with SAPIEN's scalar-first q; TFDS: state[7] a finger
+        position=(0, 1, 2), rotation=Rotation("quat_wxyz", 3), gripper=GripperState(7, "open")
+    ),
 )
 
 CMU_FRANKA_EXPLORATION = Standardizer(
@@ -102,6 +112,7 @@ CMU_FRANKA_EXPLORATION = Standardizer(
     language=LANG,
     sources=_sources("cmu_franka_exploration_dataset_converted_externally_to_rlds"),
     notes="Octo drops the last raw action dim; no proprio (one zero column).",
+    motion=NO_PROPRIO,
 )
 
 UCSD_PICK_AND_PLACE = Standardizer(
@@ -116,6 +127,11 @@ UCSD_PICK_AND_PLACE = Standardizer(
     language=LANG,
     sources=_sources("ucsd_pick_and_place_dataset_converted_externally_to_rlds"),
     notes="Translation only (4-D raw action): rotation deltas are zero.",
+    motion=ProprioPose(  # TFDS: state = gripper xyz (3), orientation (3), finger distance
+        position=(0, 1, 2),
+        gripper=GripperState(6, "open"),
+        why_not="the orientation's format is not published; no rotation action",
+    ),
 )
 
 UTOKYO_PR2_FRIDGE = Standardizer(
@@ -128,6 +144,7 @@ UTOKYO_PR2_FRIDGE = Standardizer(
     language=LANG,
     sources=_sources("utokyo_pr2_opening_fridge_converted_externally_to_rlds"),
     notes="Octo drops the last raw action dim.",
+    motion=unpublished(),
 )
 
 UTOKYO_PR2_TABLETOP = Standardizer(
@@ -140,6 +157,7 @@ UTOKYO_PR2_TABLETOP = Standardizer(
     language=LANG,
     sources=_sources("utokyo_pr2_tabletop_manipulation_converted_externally_to_rlds"),
     notes="Octo drops the last raw action dim.",
+    motion=unpublished(),
 )
 
 UTOKYO_XARM_PICK_AND_PLACE = Standardizer(
@@ -154,6 +172,7 @@ UTOKYO_XARM_PICK_AND_PLACE = Standardizer(
     language=LANG,
     sources=_sources("utokyo_xarm_pick_and_place_converted_externally_to_rlds"),
     notes="Octo's transform is the identity and creates no proprio key (one zero column here).",
+    motion=NO_PROPRIO,
 )
 
 UTOKYO_XARM_BIMANUAL = Standardizer(
@@ -174,6 +193,7 @@ UTOKYO_XARM_BIMANUAL = Standardizer(
         "observation/end_effector_pose, which the dataset's inventoried keys do not have "
         "(pose_l, pose_r, action_l, action_r); we take pose_r, the arm whose action is kept."
     ),
+    motion=unpublished("observation/pose_r"),
 )
 
 ROBO_NET = Standardizer(
@@ -193,6 +213,7 @@ ROBO_NET = Standardizer(
         "Octo builds action[:4] + zeros(2) + action[-1]; its proprio concat has no axis argument "
         "and would raise, so we keep observation/state as it is."
     ),
+    motion=unpublished(),
 )
 
 BERKELEY_MVP = Standardizer(
@@ -206,6 +227,7 @@ BERKELEY_MVP = Standardizer(
     sources=_sources("berkeley_mvp_converted_externally_to_rlds")
     + ("Octo config action_encoding JOINT_POS",),
     notes="Joint-position actions (action_encoding joint_position): mixtures of EEF data should filter it out.",
+    motion=JOINT_ACTIONS,
 )
 
 BERKELEY_RPT = Standardizer(
@@ -224,6 +246,7 @@ BERKELEY_RPT = Standardizer(
     sources=_sources("berkeley_rpt_converted_externally_to_rlds")
     + ("Octo config action_encoding JOINT_POS",),
     notes="Subsampled 30 -> 10 Hz; actions recomputed as joint-position deltas, last step dropped (as Octo).",
+    motion=JOINT_ACTIONS,
 )
 
 KAIST_NONPREHENSILE = Standardizer(
@@ -238,6 +261,9 @@ KAIST_NONPREHENSILE = Standardizer(
     language=LANG,
     sources=_sources("kaist_nonprehensile_converted_externally_to_rlds"),
     notes="Non-prehensile: Octo fills the gripper with 0 (closed).",
+    motion=ProprioPose(  # TFDS: state[-7:] = EE position, quaternion (x, y, z, w)
+        position=(0, 1, 2), rotation=Rotation("quat_xyzw", 3), why_not="non-prehensile: no gripper"
+    ),
 )
 
 STANFORD_MASK_VIT = Standardizer(
@@ -253,6 +279,7 @@ STANFORD_MASK_VIT = Standardizer(
     proprio="concat(observation/end_effector_pose[0:4], zeros(2), observation/end_effector_pose[-1])",
     language=LANG,
     sources=_sources("stanford_mask_vit_converted_externally_to_rlds"),
+    motion=unpublished("observation/end_effector_pose"),
 )
 
 TOKYO_U_LSMO = Standardizer(
@@ -264,6 +291,7 @@ TOKYO_U_LSMO = Standardizer(
     proprio="concat(observation/state[0:6], observation/state[-1])",
     language=LANG,
     sources=_sources("tokyo_u_lsmo_converted_externally_to_rlds"),
+    motion=unpublished(),
 )
 
 DLR_SARA_POUR = Standardizer(
@@ -275,6 +303,7 @@ DLR_SARA_POUR = Standardizer(
     proprio="observation/state",
     language=LANG,
     sources=_sources("dlr_sara_pour_converted_externally_to_rlds"),
+    motion=unpublished(),
 )
 
 DLR_SARA_GRID_CLAMP = Standardizer(
@@ -286,6 +315,7 @@ DLR_SARA_GRID_CLAMP = Standardizer(
     proprio="observation/state[0:6]",
     language=LANG,
     sources=_sources("dlr_sara_grid_clamp_converted_externally_to_rlds"),
+    motion=unpublished(),
 )
 
 ASU_TABLE_TOP = Standardizer(
@@ -301,6 +331,7 @@ ASU_TABLE_TOP = Standardizer(
         "Octo's proprio is ground_truth_states.EE + state[-1:]; the available (partial) spec does "
         "not describe ground_truth_states, so the proprio is observation/state."
     ),
+    motion=unpublished(),
 )
 
 STANFORD_ROBOCOOK = Standardizer(
@@ -313,6 +344,7 @@ STANFORD_ROBOCOOK = Standardizer(
     proprio="observation/state",
     language=LANG,
     sources=_sources("stanford_robocook_converted_externally_to_rlds"),
+    motion=unpublished(),
 )
 
 IMPERIAL_SAWYER_WRIST_CAM = Standardizer(
@@ -325,6 +357,7 @@ IMPERIAL_SAWYER_WRIST_CAM = Standardizer(
     language=LANG,
     sources=_sources("imperialcollege_sawyer_wrist_cam"),
     notes="Octo drops the last raw action dim; no proprio (one zero column).",
+    motion=NO_PROPRIO,
 )
 
 CMU_PLAYING_WITH_FOOD = Standardizer(
@@ -340,6 +373,7 @@ CMU_PLAYING_WITH_FOOD = Standardizer(
     proprio="observation/state",
     language=LANG,
     sources=_sources("cmu_playing_with_food"),
+    motion=unpublished(),
 )
 
 CMU_PLAY_FUSION = Standardizer(
@@ -354,6 +388,7 @@ CMU_PLAY_FUSION = Standardizer(
     language=LANG,
     sources=_sources("cmu_play_fusion"),
     notes="Octo keeps action[:3] + action[-4:] of the 9-D raw action.",
+    motion=unpublished(),
 )
 
 DOBBE = Standardizer(
@@ -365,6 +400,7 @@ DOBBE = Standardizer(
     proprio="observation/state",
     language=LANG,
     sources=_sources("dobbe"),
+    motion=unpublished(),
 )
 
 ALL = [

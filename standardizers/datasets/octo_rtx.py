@@ -5,11 +5,17 @@ Sources as in ``octo_magic_soup``: Octo's dataset configs and standardization tr
 octo-models/octo@241fb35, shared/reference/oxe_standardization_facts.md, the catalog's feature specs.
 """
 
+from standardizers.motion import NO_PROPRIO, GripperState, ProprioPose, Rotation, not_checkable
 from standardizers.spec import Cameras, Gripper, Standardizer, eef_delta
 
 OCTO = "octo-models/octo@241fb35 oxe_dataset_configs.py + oxe_standardization_transforms.py"
 FACTS = "shared/reference/oxe_standardization_facts.md, magic-soup row"
 OBS_LANGUAGE = "observation/natural_language_instruction"
+
+
+# motion declarations below: the ProprioEncoding column of the facts table (POS_QUAT, POS_EULER,
+# JOINT) and the TFDS feature descriptions in the project catalog; a quaternion whose order is
+# not published is read scalar-last, the convention of Octo's tensorflow_graphics.
 
 
 def octo_sources(row: str) -> tuple[str, ...]:
@@ -34,6 +40,9 @@ FRACTAL = Standardizer(
     proprio="concat(observation/base_pose_tool_reached, observation/gripper_closed)",
     language=OBS_LANGUAGE,
     sources=octo_sources("1 fractal20220817_data"),
+    motion=ProprioPose(  # facts row 1: base_pose_tool_reached (POS_QUAT) + gripper_closed
+        position=(0, 1, 2), rotation=Rotation("quat_xyzw", 3), gripper=GripperState(7, "closed")
+    ),
 )
 
 KUKA = Standardizer(
@@ -56,6 +65,9 @@ KUKA = Standardizer(
         "successful grasps are kept (the top-level success field), the subset Octo trains on and "
         "whose 2,455,879 transitions its weights are balanced by; failed ones are counted as "
         "num_filtered (--no-episode-filter keeps them)."
+    ),
+    motion=ProprioPose(  # facts row 2: as fractal (POS_QUAT) + gripper_closed
+        position=(0, 1, 2), rotation=Rotation("quat_xyzw", 3), gripper=GripperState(7, "closed")
     ),
 )
 
@@ -82,6 +94,9 @@ BRIDGE_DATASET = Standardizer(
         "is not a valid absolute gripper), and an episode with no decisive value at all is "
         "thresholded at 0.5."
     ),
+    motion=ProprioPose(  # facts row 3: state = xyz, euler, gripper (POS_EULER)
+        position=(0, 1, 2), rotation=Rotation("euler", 3), gripper=GripperState(6, "open")
+    ),
 )
 
 TACO_PLAY = Standardizer(
@@ -98,6 +113,12 @@ TACO_PLAY = Standardizer(
     proprio="concat(observation/robot_obs[0:6], observation/robot_obs[7:8])",
     language=OBS_LANGUAGE,
     sources=octo_sources("4 taco_play"),
+    motion=ProprioPose(  # TFDS: robot_obs = EE xyz (3), EE euler (3), gripper width, joints...
+        position=(0, 1, 2),
+        rotation=Rotation("euler", 3),
+        why_not="proprio[6] is robot_obs[7], the first joint angle by the TFDS description (the "
+        "gripper width is robot_obs[6]); Octo's slice, kept",
+    ),
 )
 
 JACO_PLAY = Standardizer(
@@ -113,6 +134,11 @@ JACO_PLAY = Standardizer(
     proprio="observation/end_effector_cartesian_pos",
     language=OBS_LANGUAGE,
     sources=octo_sources("5 jaco_play"),
+    motion=ProprioPose(  # facts row 5: end_effector_cartesian_pos (POS_EULER per config)
+        position=(0, 1, 2),
+        why_not="the rotation format of end_effector_cartesian_pos[3:7] is not published; the "
+        "proprio holds no gripper state",
+    ),
 )
 
 BERKELEY_CABLE_ROUTING = Standardizer(
@@ -133,6 +159,7 @@ BERKELEY_CABLE_ROUTING = Standardizer(
     language=None,
     sources=octo_sources("6 berkeley_cable_routing"),
     notes="No gripper action is recorded; Octo sets it to 0 (closed) for every step. Language blanked as in Octo.",
+    motion=not_checkable("robot_state holds joint positions (facts row 6: JOINT)"),
 )
 
 ROBOTURK = Standardizer(
@@ -149,6 +176,7 @@ ROBOTURK = Standardizer(
     language=None,
     sources=octo_sources("7 roboturk"),
     notes="No proprio (stored as one zero column, as Octo). Language blanked as in Octo.",
+    motion=NO_PROPRIO,
 )
 
 NYU_DOOR_OPENING = Standardizer(
@@ -165,6 +193,7 @@ NYU_DOOR_OPENING = Standardizer(
     language=None,
     sources=octo_sources("8 nyu_door_opening_surprising_effectiveness"),
     notes="Its only camera is a wrist camera; the primary is padding. Language blanked as in Octo.",
+    motion=NO_PROPRIO,
 )
 
 VIOLA = Standardizer(
@@ -181,6 +210,9 @@ VIOLA = Standardizer(
     language=None,
     sources=octo_sources("9 viola"),
     notes="Language blanked as in Octo.",
+    motion=ProprioPose(  # facts row 9: JOINT; TFDS: gripper_states is the width, 0 = closed
+        gripper=GripperState(7, "open"), why_not="joint_states are joint angles"
+    ),
 )
 
 BERKELEY_AUTOLAB_UR5 = Standardizer(
@@ -197,6 +229,11 @@ BERKELEY_AUTOLAB_UR5 = Standardizer(
     proprio="observation/robot_state[6:14]",
     language=OBS_LANGUAGE,
     sources=octo_sources("10 berkeley_autolab_ur5"),
+    motion=ProprioPose(  # facts row 10: robot_state[6:14] (POS_QUAT)
+        position=(0, 1, 2),
+        rotation=Rotation("quat_xyzw", 3),
+        why_not="the polarity of the gripper state robot_state[13] is not published",
+    ),
 )
 
 TOTO = Standardizer(
@@ -213,6 +250,7 @@ TOTO = Standardizer(
     language=None,
     sources=octo_sources("11 toto"),
     notes="Language blanked as in Octo.",
+    motion=not_checkable("observation/state holds joint angles (TFDS; facts row 11: JOINT)"),
 )
 
 ALL = [
