@@ -33,8 +33,10 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check oxe_pipeline standardizers mixtures octo_train tests scripts benchmarks
 	$(VENV)/bin/ruff format --check oxe_pipeline standardizers mixtures octo_train tests scripts benchmarks
 
+# the generated pages: the datasets (from the registry) and the CLI reference (from the commands)
 docs: $(STAMP)
-	$(VENV)/bin/oxe datasets --markdown > docs/datasets.md
+	$(VENV)/bin/oxe datasets --markdown > docs/datasets.md.tmp && mv docs/datasets.md.tmp docs/datasets.md
+	$(PY) -m oxe_pipeline.app.cli_doc > docs/cli.md.tmp && mv docs/cli.md.tmp docs/cli.md
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache
