@@ -203,6 +203,11 @@ def pose_from_dict(data: Any, origin: str) -> ProprioPose:
             raise SpecError(f"{origin} [motion]: position must list the x[, y[, z]] columns")
         position = tuple(_int_or_none(v, origin) for v in [*position, None, None][:3])
     rotation, gripper = data.get("rotation"), data.get("gripper")
+    for key, allowed in (("rotation", {"format", "start"}), ("gripper", {"column", "polarity"})):
+        table = data.get(key)
+        if table is not None and not isinstance(table, dict):
+            raise SpecError(f"{origin} [motion]: {key} must be a table of {', '.join(allowed)}")
+        check_keys(table or {}, allowed, f"{origin} [motion.{key}]")
     try:
         pose = ProprioPose(
             position=position,

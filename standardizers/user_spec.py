@@ -18,6 +18,12 @@ Example (TOML)::
     rotation = "quat_to_euler(action[3:7])"
     gripper = { source = "action[7]", rule = "clip_invert" }
 
+    [motion]                               # optional: where the proprio holds the EEF pose
+    position = [0, 1, 2]                   # proprio columns of x, y, z (oxe qa's motion check)
+    rotation = { format = "quat_xyzw", start = 3 }
+    gripper = { column = 7, polarity = "closed" }
+    # or: why_not = "observation/state holds joint angles"
+
 The same keys work in YAML. Every key is checked: a typo gets an error that names it and the
 closest valid key. ``oxe convert NAME --src SRC --out DIR --spec FILE`` validates the file against
 the source's features before any work starts.
@@ -30,6 +36,7 @@ from typing import Any
 
 from oxe_pipeline.core.errors import SpecError
 from oxe_pipeline.core.settings_files import check_keys, load_table
+from standardizers.motion import pose_from_dict
 from standardizers.spec import (
     ActionLayout,
     Cameras,
@@ -55,6 +62,7 @@ TOP_KEYS = {
     "keep_episode_if",
     "subsample",
     "depth",
+    "motion",
 }
 CAMERA_KEYS = {"primary", "secondary", "wrist"}
 ACTION_KEYS = {
@@ -122,6 +130,7 @@ def standardizer_from_dict(data: Any, origin: str = "spec") -> Standardizer:
         subsample=int(data.get("subsample", 1)),
         depth=dict(data.get("depth", {})),
         notes=str(data.get("notes", "")),
+        motion=pose_from_dict(data["motion"], origin) if "motion" in data else None,
     )
     try:
         std.check_definition()
