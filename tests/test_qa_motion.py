@@ -256,3 +256,24 @@ def test_a_user_spec_declares_its_motion_and_a_record_carries_it(tmp_path):
             assert layout.pose == std.motion and not layout.reason
         else:
             assert layout.pose is None and "not built in" in layout.reason
+
+
+def test_real_bridge_commands_agree_with_the_achieved_motion_and_a_flip_is_caught(real_bridge):
+    """On the real BridgeData V2 sample: the raw commanded action (not Octo's relabelling from
+    the state) against the achieved motion passes, and the same copy with x negated is flagged."""
+    std = BUILT_IN["bridge_dataset"]
+    commanded = _with_part(std, "translation", "action[0:3]")
+    commanded = dataclasses.replace(
+        _with_part(commanded, "rotation", "action[3:6]"), drop_last_step=False
+    )
+    flipped = _with_part(commanded, "translation", "concat(neg(action[0]), action[1:3])")
+    episodes = list(rlds.iter_episodes(real_bridge, "train"))
+    for reader, expected in ((std, []), (commanded, []), (flipped, [("QA101", "x")])):
+        arrays = [
+            EpisodeArrays(s["action"], s["proprio"]) for s in map(reader.standardize, episodes)
+        ]
+        report = _report(reader, arrays)
+        assert [(f["code"], f["dimension"]) for f in motion_flags(report)] == expected
+        assert report["gripper"]["polarity"] == "agrees" and report["gripper"]["leads"]
+    for d in report["dims"].values():  # the real commands: tracked, not exactly (R^2 < 1)
+        assert d["checkable"] and d["lag"] == 0 and 0.5 <= d["r2"] < 0.99, d
