@@ -29,9 +29,9 @@ LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 SEPARATORS = re.compile(r"\|\||&&|[|;\n]|\$\(")
 
 
-def _fenced(text: str) -> tuple[list[str], list[tuple[int, str]]]:
+def _fenced(text: str) -> tuple[list[str], list[tuple[int, str, bool]]]:
     """A Markdown document -> (its lines with fenced code blanked, the fenced shell blocks as
-    (first line, text))."""
+    (first line, text, True))."""
     lines, blocks, block, lang, start = [], [], None, "", 0
     for n, line in enumerate(text.split("\n"), 1):
         fence = FENCE.match(line.strip())
@@ -39,7 +39,7 @@ def _fenced(text: str) -> tuple[list[str], list[tuple[int, str]]]:
             block, lang, start = [], fence.group(2).lower(), n + 1
         elif block is not None and FENCE.match(line.strip()):
             if lang in SHELL:
-                blocks.append((start, "\n".join(block)))
+                blocks.append((start, "\n".join(block), True))
             block = None
         elif block is not None:
             block.append(line)
@@ -50,14 +50,16 @@ def _fenced(text: str) -> tuple[list[str], list[tuple[int, str]]]:
     return lines, blocks
 
 
-def split_doc(text: str) -> tuple[list[tuple[int, str]], str]:
-    """A Markdown document -> (shell snippets as (line, text): fenced shell blocks and inline
-    code spans; the prose with every code block and span blanked out, lines kept)."""
+def split_doc(text: str) -> tuple[list[tuple[int, str, bool]], str]:
+    """A Markdown document -> (shell snippets as (line, text, is a block): fenced shell blocks
+    and inline code spans (one line, even when wrapped); the prose with every code block and
+    span blanked out, lines kept)."""
     lines, snippets = _fenced(text)
     prose = "\n".join(lines)
     for m in INLINE.finditer(prose):
         if "\n\n" not in m.group(2):
-            snippets.append((prose.count("\n", 0, m.start()) + 1, m.group(2)))
+            line = prose.count("\n", 0, m.start()) + 1
+            snippets.append((line, m.group(2).replace("\n", " "), False))
     return snippets, INLINE.sub(lambda m: re.sub(r"[^\n]", " ", m.group(0)), prose)
 
 
@@ -88,7 +90,8 @@ def link_problems(doc: str, text: str, root: str) -> list[str]:
             path = os.path.normpath(os.path.join(root, os.path.dirname(doc), file)) if file else ""
             where = os.path.join(root, doc) if not file else path
             if file and not os.path.exists(path):
-                problems.append(f"{doc}:{n}: link to {target}: no such file {file}")
+                missing = os.path.relpath(path, root)
+                problems.append(f"{doc}:{n}: link to {target}: {missing} does not exist")
             elif anchor and where.endswith(".md"):
                 with open(where) as f:
                     if anchor not in anchors(f.read()):
@@ -135,8 +138,7 @@ def command_problems(text: str, group: click.Group, targets: set[str], passthrou
     command that passes unknown options on (``oxe convert``'s Beam options) knows ``flag``."""
     snippets, _ = split_doc(text)
     problems = []
-    for line, snippet in snippets:
-        block = "\n" in snippet
+    for line, snippet, block in snippets:
         for offset, words in _words(snippet, block):
             name = os.path.basename(words[0])
             if name == "make":
@@ -240,7 +242,9 @@ make demo && make tset
 ```
 
 Then `oxe mix build my_mix.toml --data-dirr data/ --out m.json`, `oxe mix biuld M`, and
-`oxe convert NAME --src S --out D --not_a_beam_option=1`; `oxe inspect PATH [--json]` is fine.
+`oxe convert NAME --src S --out D --not_a_beam_option=1`; `oxe inspect PATH [--json]` is fine,
+`oxe qa data/
+--fail-at error` wraps.
 """
 
 
@@ -254,6 +258,7 @@ def test_checker_reports_what_the_cli_and_makefile_lack():
         (10, "oxe mix biuld: no such command"),
         (10, "oxe mix build --data-dirr: no such option"),
         (11, "oxe convert --not_a_beam_option: no such option"),
+        (12, "oxe qa --fail-at: no such option"),
     ]
 
 
@@ -302,7 +307,7 @@ def test_link_checker_reports_missing_files_and_headings(tmp_path):
         "and `[not a link](nowhere.md)` in code.\n"
     )
     assert link_problems("README.md", doc, str(tmp_path)) == [
-        "README.md:2: link to docs/qa_motion.md: no such file docs/qa_motion.md",
+        "README.md:2: link to docs/qa_motion.md: docs/qa_motion.md does not exist",
         "README.md:2: link to docs/guide.md#nope: no heading #nope",
     ]
 
