@@ -114,8 +114,10 @@ def _words(snippet: str, block: bool) -> list[tuple[int, list[str]]]:
                 words = shlex.split(part, comments=block)
             except ValueError:
                 words = part.split()
-            while words and re.match(r"^[A-Z_][A-Z0-9_]*=", words[0]):  # VAR=value before it
-                words = words[1:]
+            while words and (words[0] == "$" or re.match(r"^[A-Z_][A-Z0-9_]*=", words[0])):
+                words = words[1:]  # a prompt, or VAR=value before the command
+            if words[1:3] == ["-m", "oxe_pipeline.app.cli"]:  # python -m oxe_pipeline.app.cli
+                words = ["oxe", *words[3:]]
             if words:
                 out.append((offset, words))
     return out
@@ -239,6 +241,7 @@ oxe convert bridge_dataset --src SRC --out data/ --workers 2 \\
     --runner DaskRunner --dask_client_address=HOST:8786
 oxe qa data/ --fail-onn error        # a typo of --fail-on
 make demo && make tset
+$ python -m oxe_pipeline.app.cli demo --seed 3
 ```
 
 Then `oxe mix build my_mix.toml --data-dirr data/ --out m.json`, `oxe mix biuld M`, and
@@ -255,10 +258,11 @@ def test_checker_reports_what_the_cli_and_makefile_lack():
     assert found == [
         (6, "oxe qa --fail-onn: no such option"),
         (7, "make tset: no such Makefile target"),
-        (10, "oxe mix biuld: no such command"),
-        (10, "oxe mix build --data-dirr: no such option"),
-        (11, "oxe convert --not_a_beam_option: no such option"),
-        (12, "oxe qa --fail-at: no such option"),
+        (8, "oxe demo --seed: no such option"),
+        (11, "oxe mix biuld: no such command"),
+        (11, "oxe mix build --data-dirr: no such option"),
+        (12, "oxe convert --not_a_beam_option: no such option"),
+        (13, "oxe qa --fail-at: no such option"),
     ]
 
 
