@@ -136,8 +136,8 @@ def _flags(words: list[str]) -> list[str]:
 
 def command_problems(text: str, group: click.Group, targets: set[str], passthrough) -> list:
     """(line, problem) for every ``oxe ...`` naming a command or option ``group`` lacks and every
-    ``make TARGET`` not in ``targets``. ``passthrough(command_path, flag)`` says whether a
-    command that passes unknown options on (``oxe convert``'s Beam options) knows ``flag``."""
+    ``make TARGET`` not in ``targets``. ``passthrough(flag)`` says whether a command
+    that passes unknown options on (to Beam) knows ``flag``."""
     snippets, _ = split_doc(text)
     problems = []
     for line, snippet, block in snippets:
@@ -167,7 +167,7 @@ def _oxe_problems(words: list[str], group: click.Group, passthrough) -> list[str
     return [
         f"{ctx.command_path} {flag}: no such option"
         for flag in _flags(rest)
-        if flag not in known and not (lets_through and passthrough(ctx.command_path, flag))
+        if flag not in known and not (lets_through and passthrough(flag))
     ]
 
 
@@ -198,9 +198,10 @@ def _beam_options() -> frozenset[str]:
     return frozenset(parser._option_string_actions)
 
 
-def beam_passthrough(command_path: str, flag: str) -> bool:
-    """``oxe convert`` passes Beam's pipeline options on: a flag passes when Beam defines it."""
-    return command_path == "oxe convert" and flag in _beam_options()
+def beam_passthrough(flag: str) -> bool:
+    """The verbs that pass unknown options on (``oxe convert``, ``oxe qa``) hand them to Beam:
+    a flag passes when Beam defines it."""
+    return flag in _beam_options()
 
 
 def _docs() -> list[str]:
