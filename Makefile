@@ -4,6 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 UV     := $(VENV)/bin/uv
 STAMP  := $(VENV)/.installed
+LEROBOT_STAMP := $(VENV)/lerobot/.installed
 DEMO_OUT ?= demo_out
 # Keep TensorFlow quiet and off any GPU; JAX trains on whatever is there.
 export TF_CPP_MIN_LOG_LEVEL ?= 2
@@ -11,16 +12,20 @@ export PYTHONUNBUFFERED := 1
 
 .PHONY: setup test demo bench lint docs clean
 
-setup: $(STAMP)
+setup: $(STAMP) $(LEROBOT_STAMP)
 
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check uv
 	$(UV) pip install --python $(PY) --quiet --compile-bytecode -r requirements.lock
 	$(UV) pip install --python $(PY) --quiet --no-deps -e .
+	$(UV) pip install --python $(PY) --quiet --compile-bytecode 'av==15.1.0'  # the [lerobot] extra
 	touch $(STAMP)
 
-test: $(STAMP)
+$(LEROBOT_STAMP): scripts/setup_lerobot_venv.sh | $(STAMP)
+	bash scripts/setup_lerobot_venv.sh $(PYTHON) $(VENV)/lerobot
+
+test: $(STAMP) $(LEROBOT_STAMP)
 	$(PY) -m pytest -n 2 --dist load -q
 
 demo: $(STAMP)

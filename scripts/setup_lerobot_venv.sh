@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# The LeRobot reader's own venv (.venv/lerobot, inside the ignored .venv), for the tests that check `oxe export` with
+# LeRobot's LeRobotDataset and LeRobot datasets made by LeRobot's writer. Kept apart from the
+# project's venv: lerobot pins torch<2.11 and numpy<2.3, the project's lock does not.
+#
+# What installs here (measured, docs/lerobot.md): lerobot 0.4.4 (the newest release for Python
+# 3.11), without its pins, on torch 2.14.1 + torchvision 0.29.1 (the builds on this machine's
+# disk; lerobot's pin would download a CUDA torch of several GB), torchcodec 0.14.0 (LeRobot
+# 0.4.4 decodes video through it: torchvision 0.29 has no VideoReader) over Debian's FFmpeg
+# libraries, and lerobot-doctor 0.2.0 (an independent checker of LeRobot datasets).
+set -euo pipefail
+PYTHON=${1:-python3.11}
+VENV=${2:-.venv/lerobot}
+if ! ldconfig -p | grep -q libavcodec; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    apt-get install -y -q libavcodec59 libavformat59 libavutil57 libswscale6 libswresample4 \
+      libavdevice59 libavfilter8 >/dev/null || { apt-get update -q >/dev/null &&
+      apt-get install -y -q libavcodec59 libavformat59 libavutil57 libswscale6 libswresample4 \
+        libavdevice59 libavfilter8 >/dev/null; }
+  else
+    echo "setup_lerobot_venv: FFmpeg's shared libraries (libavcodec) are missing; install them" >&2
+    exit 1
+  fi
+fi
+rm -rf "$VENV"
+"$PYTHON" -m venv "$VENV"
+PIP=("$VENV/bin/pip" install --quiet --disable-pip-version-check --no-compile)
+"${PIP[@]}" torch==2.14.1 torchvision==0.29.1
+"${PIP[@]}" --no-deps lerobot==0.4.4 'accelerate>=1.10,<2' torchcodec==0.14.0
+"${PIP[@]}" 'datasets>=4,<5' 'huggingface-hub>=0.34.2,<0.36' 'av>=15,<16' 'jsonlines>=4,<5' \
+  'draccus==0.10.0' 'einops>=0.8,<0.9' 'packaging>=24.2,<26' 'termcolor>=2.4,<4' \
+  'opencv-python-headless>=4.9,<4.13' 'gymnasium>=1.1.1,<2' 'deepdiff>=7.0.1,<9' \
+  'numpy<2.3' 'setuptools<81' psutil pyyaml lerobot-doctor==0.2.0
+"$VENV/bin/python" -c "from lerobot.datasets.lerobot_dataset import LeRobotDataset; import torchcodec.decoders"
+touch "$VENV/.installed"
