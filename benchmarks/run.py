@@ -13,6 +13,7 @@ BENCHES = [
     "bench_startup",
     "bench_stats",
     "bench_convert",
+    "bench_export",
     "bench_stream",
     "bench_storage",
     "bench_scale_stream",
