@@ -36,8 +36,10 @@ ALLOWED: dict[str, set[str]] = {
     "mixtures": {CORE, IO, STATS, "standardizers"},
     STREAM: {CORE, IO, STATS, "mixtures"},
     SYNTH: {CORE, IO, "standardizers"},
+    "oxe_pipeline.lerobot": {CORE, IO, STATS, "standardizers", STREAM, CONVERT},
     "octo_train": {CORE, STREAM},
-    APP: {CORE, IO, STATS, CONVERT, "mixtures", STREAM, SYNTH, "standardizers", "octo_train"},
+    APP: {CORE, IO, STATS, CONVERT, "mixtures", STREAM, SYNTH, "standardizers", "octo_train"}
+    | {"oxe_pipeline.lerobot"},
 }
 MAX_INNER_IMPORTS = 15  # project imports inside functions, each with a reason on its line
 MAX_FILE_LINES = 450

@@ -8,7 +8,7 @@ import sys
 
 import click
 
-from oxe_pipeline.app import cli_data, cli_mix, cli_qa, cli_train
+from oxe_pipeline.app import cli_data, cli_export, cli_mix, cli_qa, cli_train
 from oxe_pipeline.core import host_memory
 from oxe_pipeline.core.errors import OxeError
 
@@ -54,6 +54,7 @@ for command in (
     cli_data.inspect,
     cli_qa.qa_command,
     cli_data.datasets,
+    cli_export.export,
     cli_mix.mix,
     cli_train.train,
     cli_data.generate,
