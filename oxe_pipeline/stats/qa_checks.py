@@ -34,11 +34,54 @@ THUMB_SIZE = (32, 32)
 BLANK_STD = 2.0  # a frame whose thumbnail's std (0-255 levels) is below this is blank
 FRAME_STRIDE = 4  # frames decoded for the blank check and the duplicate hash: every 4th + last
 FROZEN_MIN_FRAMES = 3  # a frozen run: this many byte-identical consecutive frames while moving
+# "moving" for a camera: a motion norm of at least a millimetre (or a milliradian) a step, ten
+# times the no-op bound; a rendered view (a simulator's) does not change for less (a pixel of a
+# 64-pixel view of the generated table is 16 mm), a held arm's encoder tremble included
+FROZEN_MOTION_NORM = 1e-3
 # duplicate: actions rounded to this many decimals; sampled frames downscaled to HASH_SIZE
 # (h, w, RGB) and quantized to HASH_LEVELS levels per channel
 ACTION_DECIMALS = 4
 HASH_SIZE = (8, 8)
 HASH_LEVELS = 16
+# clipped: a continuous dim (at least CLIP_MIN_DISTINCT distinct values over the dataset) whose
+# dataset min or max is held for CLIP_MIN_RUN consecutive steps of an episode, the same exact
+# value being reached by CLIP_MIN_EPISODES episodes with different values of that dim. A limit
+# belongs to the sensor or the controller, so it shows in every episode that reaches it; one
+# episode holding its pose at the dataset's extreme (a robot that stops turning at its largest
+# yaw, as the generated scene does through every lift) is no saturation. A continuous signal
+# repeats an exact value 3 times in a row only when something holds it there.
+CLIP_MIN_RUN = 3
+CLIP_MIN_DISTINCT = 16
+CLIP_MIN_EPISODES = 2
+# action_jump: a step's change of a motion dim |a[t] - a[t-1]| beyond JUMP_K times the dim's
+# typical largest change, the median over episodes of each episode's largest change (at least
+# JUMP_RANGE_FLOOR of the dim's 1-99% range), between two steps that move and lie within the outlier
+# bounds (a start, a stop or an outlier explains a large change). Every episode's largest change
+# is its strongest ordinary manoeuvre (a start, the grasp); over 2000 generated episodes the
+# largest is 2.9 times the median (yaw), 2.5 for translation.
+JUMP_K = 4.0
+JUMP_RANGE_FLOOR = 0.1
+# frozen_proprio: the proprio (its dims that vary over the dataset) exactly repeated for
+# FROZEN_MIN_FRAMES steps while the actions command motion: a sensor stream that stalled
+# constant_dimension: a dim whose spread over the whole dataset is at most CONSTANT_TOL times
+# max(1, its largest magnitude): below a micrometre (or microradian) nothing real moves
+CONSTANT_TOL = 1e-6
+# statistics_mismatch: a statistic of dataset_statistics.json off the data's own by more than
+# STATS_RTOL of the dim's scale (max(range, |value|, STATS_MIN_SCALE)). Statistics of the same
+# float32 data agree to ~1e-12 (float64 sums in another order), a file that stored them as
+# float32 to 6e-8: 1e-4 leaves three orders of margin, while a change of the data by 0.01% of a
+# dim's range shows.
+STATS_RTOL = 1e-4
+STATS_MIN_SCALE = 1e-6
+STATS_KEYS = ("mean", "std", "min", "max")
+# near_duplicate: see qa_near (the signature and its bucket keys)
+NEAR_POINTS = 16  # the action trajectory resampled to this many points
+NEAR_FRAMES = 6  # thumbnails of this many of the sampled frames, at fixed shares of the episode
+NEAR_THUMB = (16, 16)  # each a grayscale thumbnail of this (h, w), from the THUMB_SIZE one
+NEAR_ACTION_TOL = 0.15  # relative RMS difference of two normalized trajectories
+NEAR_THUMB_TOL = 12.0  # gray levels (0-255): the largest thumbnail difference of near copies
+NEAR_BANDS = 6  # bucket keys per episode (LSH bands, each over every coarse feature)
+NEAR_BIN = 1.0  # the coarse features' bin width (each band shifts its grid at random)
 # placeholder_instruction: an instruction that is, after stripping whitespace, surrounding
 # quotes and trailing dots and lowercasing, one of these
 PLACEHOLDERS = frozenset(
@@ -59,10 +102,26 @@ def thresholds() -> dict[str, Any]:
         "blank_std": BLANK_STD,
         "frame_stride": FRAME_STRIDE,
         "frozen_min_frames": FROZEN_MIN_FRAMES,
+        "frozen_motion_norm": FROZEN_MOTION_NORM,
         "action_decimals": ACTION_DECIMALS,
         "hash_size": list(HASH_SIZE),
         "hash_levels": HASH_LEVELS,
         "placeholders": sorted(PLACEHOLDERS),
+        "clip_min_run": CLIP_MIN_RUN,
+        "clip_min_distinct": CLIP_MIN_DISTINCT,
+        "clip_min_episodes": CLIP_MIN_EPISODES,
+        "jump_k": JUMP_K,
+        "jump_range_floor": JUMP_RANGE_FLOOR,
+        "constant_tol": CONSTANT_TOL,
+        "stats_rtol": STATS_RTOL,
+        "stats_keys": list(STATS_KEYS),
+        "near_points": NEAR_POINTS,
+        "near_frames": NEAR_FRAMES,
+        "near_thumb": list(NEAR_THUMB),
+        "near_action_tol": NEAR_ACTION_TOL,
+        "near_thumb_tol": NEAR_THUMB_TOL,
+        "near_bands": NEAR_BANDS,
+        "near_bin": NEAR_BIN,
     }
 
 
@@ -95,19 +154,23 @@ def _matrix(values, dtype=np.float64) -> np.ndarray:
 
 
 def idle_mask(
-    action: np.ndarray, motion: Sequence[int], grippers: Sequence[int], absolute: bool = False
+    action: np.ndarray,
+    motion: Sequence[int],
+    grippers: Sequence[int],
+    absolute: bool = False,
+    norm: float = IDLE_MOTION_NORM,
 ) -> np.ndarray:
     """OpenVLA's no-op test per step. In: action [T, A] (any real dtype), the motion and gripper
-    dims of ``action_dims``. Out: bool [T], True where the motion part's norm is below
-    IDLE_MOTION_NORM and every gripper dim equals the previous step's (step 0: the norm only).
-    ``absolute``: the motion is the change of the motion dims from the previous step (step 0
-    never idle)."""
+    dims of ``action_dims``. Out: bool [T], True where the motion part's norm is below ``norm``
+    (IDLE_MOTION_NORM; FROZEN_MOTION_NORM for what a camera shows) and every gripper dim equals
+    the previous step's (step 0: the norm only). ``absolute``: the motion is the change of the
+    motion dims from the previous step (step 0 never idle)."""
     a = _matrix(action)
     moving = a[:, list(motion)]
     if absolute:
         moving = np.diff(moving, axis=0, prepend=np.full((1, moving.shape[1]), np.inf))
     with np.errstate(over="ignore", invalid="ignore"):
-        still = np.linalg.norm(moving, axis=1) < IDLE_MOTION_NORM if moving.shape[1] else True
+        still = np.linalg.norm(moving, axis=1) < norm if moving.shape[1] else True
     still = np.broadcast_to(still, (len(a),)).copy()
     g = a[:, list(grippers)]
     same = np.ones(len(a), bool)
@@ -141,6 +204,16 @@ def static_gripper(action: np.ndarray, grippers: Sequence[int]) -> bool:
         return False
     g = a[:, list(grippers)]
     return bool(np.all(g == g[:1]))
+
+
+def first_gripper_change(action: np.ndarray, grippers: Sequence[int]) -> int | None:
+    """In: action [T, A], the gripper dims. Out: the first step t >= 1 whose gripper command
+    differs from step t-1's, or None when it never changes (or there is no gripper dim)."""
+    g = _matrix(action, None)[:, list(grippers)]
+    if not g.shape[1] or len(g) < 2:
+        return None
+    changed = np.flatnonzero(np.any(g[1:] != g[:-1], axis=1))
+    return int(changed[0]) + 1 if changed.size else None
 
 
 def outlier_bounds(actions: np.ndarray, dims: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -181,7 +254,9 @@ def action_digest(action: np.ndarray) -> bytes:
 def is_placeholder(text: str | bytes) -> bool:
     """Whether one instruction (str or UTF-8 bytes) is missing in all but name: empty,
     whitespace, or one of PLACEHOLDERS ignoring case, surrounding quotes and trailing dots."""
-    s = schema.as_text(text, errors="replace").strip().strip("\"'`").strip().rstrip(".").strip()
+    s, before = schema.as_text(text, errors="replace"), None
+    while s != before:  # quotes and dots in any order: ' "N/A". ', "'none'."
+        before, s = s, s.strip().strip("\"'`").rstrip(".")
     return s.lower() in PLACEHOLDERS
 
 
@@ -244,13 +319,24 @@ def frozen_runs(
     without sensor noise (a renderer, a simulator) it is what a robot that has not yet entered
     the camera's view looks like (3% of generated episodes start so); a camera that starts
     late is missed for it."""
-    rep = np.asarray(repeated, bool)
-    n = len(rep)
-    suspicious = rep.copy()
-    suspicious[1:] &= ~np.asarray(idle, bool)[:-1]
-    suspicious[:1] = False
-    found = [(s - 1, e) for s, e in runs(suspicious) if e - s + 1 >= min_frames]
+    n = len(repeated)
+    found = stalled_runs(repeated, idle, min_frames)
     return [(s, e) for s, e in found if (s > 0 and e < n) or (s, e) == (0, n)]
+
+
+def stalled_runs(
+    repeated: np.ndarray, idle: np.ndarray, min_len: int = FROZEN_MIN_FRAMES
+) -> list[tuple[int, int]]:
+    """Runs of a signal that stays the same while the robot moves, wherever they lie.
+
+    In: bool [T] (step t repeats step t-1) and ``idle_mask`` bool [T]. A repeat at t counts
+    when step t-1 was not idle (the motion commanded at t-1 should have changed step t). Out:
+    the step ranges [start, end) of at least ``min_len`` steps linked by such repeats."""
+    rep = np.asarray(repeated, bool)
+    suspicious = rep.copy()
+    suspicious[1:] &= ~np.asarray(idle, bool)[: len(rep) - 1]
+    suspicious[:1] = False
+    return [(s - 1, e) for s, e in runs(suspicious) if e - s + 1 >= min_len]
 
 
 def frozen_throughout(repeated: np.ndarray, idle: np.ndarray) -> list[tuple[int, int]]:
@@ -269,13 +355,26 @@ def frozen_throughout(repeated: np.ndarray, idle: np.ndarray) -> list[tuple[int,
 @dataclasses.dataclass(frozen=True)
 class CameraFindings:
     """What ``camera_findings`` saw in one camera of one episode: the number of blank frames,
-    of frozen frames (not counting blank ones), the frozen frame ranges [start, end), and the
-    signature of the sampled frames (for the duplicate hash)."""
+    of frozen frames (not counting blank ones), the frozen frame ranges [start, end), the
+    blank frame ranges, the signature of the sampled frames (for the duplicate hash) and their
+    grayscale thumbnails uint8 [n, *NEAR_THUMB] (``sampled_steps`` order, for the near-duplicate
+    signature)."""
 
     blank_frames: int
     frozen_frames: int
     frozen_ranges: list[tuple[int, int]]
     signature: bytes
+    blank_ranges: list[tuple[int, int]] = dataclasses.field(default_factory=list)
+    thumbs: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.zeros((0, *NEAR_THUMB), np.uint8)
+    )
+
+
+def small_thumb(thumb: np.ndarray) -> np.ndarray:
+    """A ``thumbnail`` float [THUMB_SIZE] -> uint8 [NEAR_THUMB] by block averages."""
+    (h, w), (sh, sw) = NEAR_THUMB, thumb.shape
+    blocks = np.asarray(thumb, np.float64).reshape(h, sh // h, w, sw // w).mean(axis=(1, 3))
+    return np.clip(np.rint(blocks), 0, 255).astype(np.uint8)
 
 
 def camera_findings(frames: Sequence[bytes], idle: np.ndarray, wrist: bool) -> CameraFindings:
@@ -292,11 +391,13 @@ def camera_findings(frames: Sequence[bytes], idle: np.ndarray, wrist: bool) -> C
     group = np.cumsum(~repeated) - 1  # frames of one identical run share a group number
     sizes = np.bincount(group, minlength=int(group[-1]) + 1 if n else 0)
     blank_group: dict[int, bool] = {}
-    signature = []
+    signature, thumbs = [], []
     for t in sampled_steps(n):
         img = image_codec.decode(frames[t])
-        blank_group[int(group[t])] = is_blank(thumbnail(img))
+        thumb = thumbnail(img)
+        blank_group[int(group[t])] = is_blank(thumb)
         signature.append(frame_signature(img))
+        thumbs.append(small_thumb(thumb))
     for g in np.flatnonzero(sizes >= 2):
         if int(g) not in blank_group:
             first = int(np.flatnonzero(group == g)[0])
@@ -309,4 +410,6 @@ def camera_findings(frames: Sequence[bytes], idle: np.ndarray, wrist: bool) -> C
         frozen_frames=sum(e - s for s, e in frozen),
         frozen_ranges=frozen,
         signature=b"".join(signature),
+        blank_ranges=runs(blank),
+        thumbs=np.stack(thumbs) if thumbs else np.zeros((0, *NEAR_THUMB), np.uint8),
     )

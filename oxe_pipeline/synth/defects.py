@@ -1,28 +1,49 @@
-"""Planted data-quality defects: generated datasets whose flaws are known, for `oxe qa`'s tests
-and the demo's bad dataset.
+"""Planted data-quality defects: generated datasets whose flaws are known, at three levels of
+difficulty, for `oxe qa`'s tests, its evaluation (benchmarks/qa_eval.py) and the demo's bad
+dataset.
 
 Defects are planted on the canonical episode (``scene.CanonicalEpisode``) before the generator
 writes it in a dataset's raw schema, so they survive conversion wherever the standardizer keeps
-the raw actions (fractal20220817_data, taco_play, kuka; not bridge_dataset, whose actions are
-relabelled from the state). Each kind, and the `oxe qa` flags it should raise:
+the raw actions (fractal20220817_data, taco_play, kuka, viola; not bridge_dataset, whose actions
+are relabelled from the state: ``survives`` says which kinds a standardizer keeps). Nothing here
+reads a detector or its thresholds: the amounts are the generated world's (``scene``: MAX_STEP
+= 0.05 m a step, 1 mm of motion noise, gray levels) and a real sensor's. Each kind, its levels
+(easy / middle / hard) and the flags `oxe qa` should raise:
 
-=================  =========================================================  ==================
-kind               what is planted                                            expected flags
-=================  =========================================================  ==================
-duplicate          the same canonical content as an earlier clean episode     duplicate
-idle               the pose held for 4-6 steps mid-episode (zero deltas,      idle
-                   gripper unchanged)
-blank_frames       a camera's frames black for 4-8 steps                      blank_frames
-frozen_frames      the primary camera repeats one frame for 4-6 moving        frozen_frames
-                   steps; a wrist camera repeats its first frame throughout
-placeholder_...    the instruction "", "n/a", "None", "  ", "TODO", ...       placeholder_...
-short              the episode cut to 1 or 2 steps                            short
-outlier_action     one step's dx, dy or dz set to +-1.0 (20x the largest      outlier_action
-                   step)
-static_gripper     the gripper stays open the whole episode                   static_gripper
-random_actions     the motion replaced by uniform noise over the world's      (none: QA cannot
-                   action range, the gripper commands shuffled (images kept)  see it; Re-Mix can)
-=================  =========================================================  ==================
+===============  ================================  ===========================  =============
+kind             easy                              middle / hard                expected
+===============  ================================  ===========================  =============
+duplicate        an exact copy of an earlier       re-encoded (JPEG q40, half   duplicate /
+                 clean episode                     size and back), actions      near_duplicate
+                                                   rounded to 1 mm / re-encoded
+                                                   with 1 mm of noise on them
+idle             pose held 10 steps                4 steps / 4 steps trembling  idle
+                                                   0.05 mm (encoder noise)
+blank_frames     4-8 frames black                  dark (3%, 1 level noise) /   blank_frames
+                                                   contrast cut to 10%
+frozen_frames    primary: 10 frames repeat one;    4 frames / 4 frames with 2   frozen_frames
+                 wrist: its first, throughout      levels of noise (re-encoded)
+placeholder_...  ""                                "n/a", "None", "TODO" ... /  placeholder_...
+                                                   quoted, padded, dotted
+short            1 step                            2 steps / 3 steps            short
+outlier_action   one dx or dy at +-1.0 (20x        +-0.2 (4x) / +-0.1 (2x)      outlier_action
+                 MAX_STEP)
+static_gripper   held open throughout              closed / half open           static_gripper
+clipped          dz held at the controller's       4 steps / 2 steps            clipped
+                 limit -1.2 MAX_STEP, 6 steps
+action_jump      one approach step's dx or dy      0.6 / 0.3 MAX_STEP           action_jump
+                 flipped to MAX_STEP the other way
+frozen_proprio   the proprio repeats one reading   4 steps / 4 steps re-sent    frozen_proprio
+                 10 steps while the robot moves    with 0.1 mm of noise
+random_actions   the motion replaced by uniform noise (any level), the      (none: QA cannot
+                 gripper commands shuffled (images kept)                    see it; Re-Mix can)
+===============  ==========================================================  ==============
+
+Clipped episodes of one dataset share the limit (a controller's limit is the dataset's, not an
+episode's). Besides the episodes' defects a dataset may get a stuck proprio sensor
+(``STUCK_SENSORS``: dim 2, the height, reads 0 / is stuck at 0.3 m / stuck at 0.3 m flickering
+by one count of a 16-bit converter over +-1 m) in every episode, and a wrong
+dataset_statistics.json (``defect_stats``), each reported once per dataset.
 
 ``generate_with_defects(name, out_dir, plan)`` writes the dataset and ``planted_defects.json``
 (the ground truth) next to its shards; ``plan_defects`` picks which episodes get what.
@@ -38,9 +59,14 @@ import numpy as np
 
 from oxe_pipeline.core import files
 from oxe_pipeline.core.errors import OxeError
+from oxe_pipeline.synth import defect_edits as edits
 from oxe_pipeline.synth import samples, scene
+from standardizers import registry
+from standardizers.spec import Standardizer
 
 TRUTH_FILE = "planted_defects.json"
+DATASET_TRUTH_FILE = "planted_dataset_defects.json"
+LEVELS = ("easy", "middle", "hard")
 EXPECTED_FLAGS: dict[str, frozenset[str]] = {
     "duplicate": frozenset({"duplicate"}),
     "idle": frozenset({"idle"}),
@@ -50,130 +76,70 @@ EXPECTED_FLAGS: dict[str, frozenset[str]] = {
     "short": frozenset({"short"}),
     "outlier_action": frozenset({"outlier_action"}),
     "static_gripper": frozenset({"static_gripper"}),
+    "clipped": frozenset({"clipped"}),
+    "action_jump": frozenset({"action_jump"}),
+    "frozen_proprio": frozenset({"frozen_proprio"}),
     "random_actions": frozenset(),
 }
 KINDS = tuple(EXPECTED_FLAGS)
-PLACEHOLDER_TEXTS = ("", "n/a", "None", "  ", "TODO", "placeholder", "null", "Task.")
+# flags that describe a planted kind as rightly as its own: a one-step spike is an outlier when
+# it lands beyond the dataset's range and a sudden jump when it stays inside (right, not required)
+ALSO_RIGHT: dict[str, frozenset[str]] = {
+    "outlier_action": frozenset({"action_jump"}),
+    "action_jump": frozenset({"outlier_action"}),
+}
+# kinds planted on the actions or the proprio: a standardizer that computes its actions from
+# the state (bridge_dataset's relabelled deltas) does not keep them as planted
+STATE_KINDS = frozenset(
+    {"outlier_action", "clipped", "action_jump", "frozen_proprio", "random_actions"}
+)
+PLACEHOLDER_TEXTS = {
+    "easy": ("",),
+    "middle": ("n/a", "None", "TODO", "null", "placeholder", "  "),
+    "hard": (' "N/A". ', "'none'", "  TODO  ", "Task.", "NULL."),
+}
+# a dataset-wide stuck proprio sensor per level: (dim, value, flicker)
+STUCK_SENSORS = {"easy": (2, 0.0, 0.0), "middle": (2, 0.3, 0.0), "hard": (2, 0.3, 2.0 / 65536)}
+CLIP_LIMIT = -1.2 * scene.MAX_STEP  # the controller's limit on dz, beyond the world's commands
+
+
+def expected_flags(kind: str, level: str = "easy") -> frozenset[str]:
+    """The flags `oxe qa` should give an episode planted with ``kind`` at ``level``: a copy
+    that is not byte-for-byte the same (middle, hard) is a near duplicate."""
+    if kind == "duplicate" and level != "easy":
+        return frozenset({"near_duplicate"})
+    return EXPECTED_FLAGS[kind]
+
+
+def action_from_state(std: Standardizer) -> bool:
+    """Whether a standardizer computes its motion actions from the fields its proprio reads
+    (bridge_dataset: deltas of observation/state): then what is planted on the actions does
+    not reach the standardized data, and what is planted on the proprio moves the actions."""
+    exprs = std.expressions()
+    proprio = {r.path for r in exprs["proprio"].refs()} if "proprio" in exprs else set()
+    motion = {
+        r.path
+        for name, e in exprs.items()
+        if name.startswith("action.") and "gripper" not in name
+        for r in e.refs()
+    }
+    return bool(proprio & motion)
+
+
+def survives(kind: str, std: Standardizer | None) -> bool:
+    """Whether a defect of ``kind`` planted for a dataset of standardizer ``std`` reaches its
+    standardized data as planted."""
+    return std is None or kind not in STATE_KINDS or not action_from_state(std)
 
 
 @dataclasses.dataclass(frozen=True)
 class Defect:
-    """One planted defect: its kind (a key of EXPECTED_FLAGS) and, for a duplicate, the
-    (split, index) of the clean episode it copies."""
+    """One planted defect: its kind (a key of EXPECTED_FLAGS), for a duplicate the (split,
+    index) of the clean episode it copies, and its level (one of LEVELS)."""
 
     kind: str
     source: tuple[str, int] | None = None
-
-
-# ------------------------------------------------------------------ defects of one episode
-
-
-def _with(ep: scene.CanonicalEpisode, **changes) -> scene.CanonicalEpisode:
-    return dataclasses.replace(ep, **changes)
-
-
-def _commands_to_state(grip: np.ndarray) -> np.ndarray:
-    """The measured gripper opening [T] from the commands [T]: it lags them by a step."""
-    return np.concatenate([[1.0], grip[:-1]]) if len(grip) else grip
-
-
-def _actions_from_pose(pose: np.ndarray, grip: np.ndarray) -> np.ndarray:
-    """Action [T, 7] of a pose [T, 6] and absolute gripper commands [T], as the scene makes it."""
-    action = np.zeros((len(pose), 7))
-    action[:-1, :6] = pose[1:] - pose[:-1]
-    if len(pose) > 1:
-        action[-1, :6] = action[-2, :6]
-    action[:, 6] = grip
-    return action
-
-
-def with_idle(ep: scene.CanonicalEpisode, start: int, steps: int) -> scene.CanonicalEpisode:
-    """The pose of step ``start`` (>= 1) held for ``steps`` extra steps: actions
-    start..start+steps-1 become zero with the gripper command of step start-1. T grows by
-    ``steps``; the frames of the held steps are identical (a still robot in a still scene)."""
-    if not 1 <= start < ep.length - 1:
-        raise OxeError(f"idle stretch at step {start} of a {ep.length}-step episode")
-    hold = np.repeat(ep.pose[start : start + 1], steps, axis=0)
-    pose = np.concatenate([ep.pose[: start + 1], hold, ep.pose[start + 1 :]])
-    grip = ep.action[:, 6]
-    grip = np.concatenate([grip[:start], np.full(steps, grip[start - 1]), grip[start:]])
-    joints = np.concatenate(
-        [
-            ep.joints[: start + 1],
-            np.repeat(ep.joints[start : start + 1], steps, 0),
-            ep.joints[start + 1 :],
-        ]
-    )
-    return _with(
-        ep,
-        pose=pose,
-        action=_actions_from_pose(pose, grip),
-        gripper_state=_commands_to_state(grip),
-        joints=joints,
-    )
-
-
-def truncated(ep: scene.CanonicalEpisode, steps: int) -> scene.CanonicalEpisode:
-    """The first ``steps`` steps of an episode."""
-    return _with(
-        ep,
-        pose=ep.pose[:steps],
-        action=ep.action[:steps],
-        gripper_state=ep.gripper_state[:steps],
-        joints=ep.joints[:steps],
-    )
-
-
-def with_static_gripper(ep: scene.CanonicalEpisode) -> scene.CanonicalEpisode:
-    """The gripper commanded (and seen) open at every step."""
-    action = ep.action.copy()
-    action[:, 6] = 1.0
-    return _with(ep, action=action, gripper_state=np.ones(ep.length))
-
-
-def with_outlier(
-    ep: scene.CanonicalEpisode, step: int, dim: int, value: float
-) -> scene.CanonicalEpisode:
-    """Action ``dim`` of one ``step`` set to ``value`` (pose and images unchanged)."""
-    action = ep.action.copy()
-    action[step, dim] = value
-    return _with(ep, action=action)
-
-
-def with_random_actions(ep: scene.CanonicalEpisode, rng: np.random.Generator):
-    """Dims 0-5 replaced by noise drawn uniformly over the whole world's action range
-    (``scene.action_bounds``, the same for every episode: dims that never move stay still), the
-    gripper commands shuffled; pose and images unchanged. Nothing in the episode predicts these
-    actions: not the images, nor (as noise over the episode's own range would) its direction."""
-    low, high = scene.action_bounds()
-    action = ep.action.copy()
-    action[:, :6] = low + rng.uniform(0.0, 1.0, size=(ep.length, 6)) * (high - low)
-    action[:, 6] = rng.permutation(ep.action[:, 6])
-    return _with(ep, action=action)
-
-
-def _frame_edit(role: str, start: int, stop: int, mode: str):
-    """A ``CanonicalEpisode.edit_frames`` hook: frames [start, stop) of camera ``role`` black
-    (mode "blank") or all equal to frame ``start`` (mode "frozen")."""
-
-    def edit(frames: np.ndarray, camera: str | None) -> np.ndarray:
-        if camera != role:
-            return frames
-        frames = frames.copy()
-        frames[start:stop] = 0 if mode == "blank" else frames[start]
-        return frames
-
-    return edit
-
-
-def with_blank_frames(ep, role: str, start: int, stop: int) -> scene.CanonicalEpisode:
-    """Frames [start, stop) of camera ``role`` ("primary", "wrist") black."""
-    return _with(ep, edit_frames=_frame_edit(role, start, stop, "blank"))
-
-
-def with_frozen_frames(ep, role: str, start: int, stop: int) -> scene.CanonicalEpisode:
-    """Frames [start, stop) of camera ``role`` all showing frame ``start``."""
-    return _with(ep, edit_frames=_frame_edit(role, start, stop, "frozen"))
+    level: str = "easy"
 
 
 # ---------------------------------------------------------------------------------- a plan
@@ -185,14 +151,18 @@ def plan_defects(
     *,
     seed: int = 0,
     keep_clean: int = 2,
+    level: str = "easy",
 ) -> dict[tuple[str, int], Defect]:
     """Which episodes get which defect. In: split -> episode count (as ``generate_dataset``
-    takes it, the first split first), kind -> how many episodes. The first ``keep_clean``
-    episodes of the first split stay clean: they are what duplicates copy (in turn). Out:
-    (split, index) -> Defect, deterministic by seed. OxeError when there are too few episodes."""
+    takes it, the first split first), kind -> how many episodes, the level of all of them.
+    The first ``keep_clean`` episodes of the first split stay clean: they are what duplicates
+    copy (in turn). Out: (split, index) -> Defect, deterministic by seed. OxeError when there
+    are too few episodes or a kind or level is unknown."""
     unknown = sorted(set(counts) - set(KINDS))
     if unknown:
         raise OxeError(f"unknown defect kind(s) {', '.join(unknown)}; known: {', '.join(KINDS)}")
+    if level not in LEVELS:
+        raise OxeError(f"unknown defect level {level!r}; known: {', '.join(LEVELS)}")
     first = next(iter(episodes))
     slots = [(s, i) for s, n in episodes.items() for i in range(n) if s != first or i >= keep_clean]
     wanted = sum(counts.values())
@@ -206,15 +176,118 @@ def plan_defects(
             k += 1
             source = (first, copies % keep_clean) if kind == "duplicate" else None
             copies += kind == "duplicate"
-            plan[slot] = Defect(kind, source)
+            plan[slot] = Defect(kind, source, level)
     return plan
+
+
+# ------------------------------------------------------------------- one episode, one kind
+
+
+def _duplicate(planter, ep, defect, rng, role):
+    if defect.source not in planter._clean:
+        raise OxeError(f"duplicate of {defect.source}: not generated yet")
+    copy = planter._clean[defect.source]
+    if defect.level == "easy":
+        return copy
+    copy = edits.with_frames(copy, role, 0, copy.length, "reencode", 40)
+    if defect.level == "middle":
+        return edits.with_action_noise(copy, 0.0, rng, decimals=3)
+    return edits.with_action_noise(copy, 0.001, rng)
+
+
+def _idle(planter, ep, defect, rng, role):
+    steps = 10 if defect.level == "easy" else 4
+    jitter = 5e-5 if defect.level == "hard" else 0.0
+    return edits.with_idle(ep, int(rng.integers(2, ep.length - 3)), steps, jitter, rng)
+
+
+def _blank(planter, ep, defect, rng, role):
+    start = int(rng.integers(0, ep.length - 8))
+    stop = start + int(rng.integers(4, 9))
+    mode, amount = {"easy": ("blank", 0.0), "middle": ("dark", 0.03), "hard": ("flat", 0.1)}[
+        defect.level
+    ]
+    return edits.with_frames(ep, role, start, stop, mode, amount, seed=int(rng.integers(1 << 30)))
+
+
+def _frozen_frames(planter, ep, defect, rng, role):
+    noise = 2.0 if defect.level == "hard" else 0.0
+    seed = int(rng.integers(1 << 30))
+    if role == "wrist":
+        return edits.with_frames(ep, role, 0, ep.length, "frozen", noise, seed)
+    steps = 10 if defect.level == "easy" else 4
+    start = int(rng.integers(1, ep.length - steps - 1))
+    return edits.with_frames(ep, role, start, start + steps, "frozen", noise, seed)
+
+
+def _placeholder(planter, ep, defect, rng, role):
+    texts = PLACEHOLDER_TEXTS[defect.level]
+    return edits.planted(ep, instruction=texts[int(rng.integers(len(texts)))])
+
+
+def _short(planter, ep, defect, rng, role):
+    steps = {"easy": 1, "middle": 2, "hard": 3}[defect.level]
+    return edits.truncated(ep, steps + planter.tail)
+
+
+def _outlier(planter, ep, defect, rng, role):
+    size = {"easy": 20.0, "middle": 4.0, "hard": 2.0}[defect.level] * scene.MAX_STEP
+    value = float(rng.choice([-1.0, 1.0])) * size
+    return edits.with_action(ep, int(rng.integers(0, ep.length)), int(rng.integers(0, 2)), value)
+
+
+def _static_gripper(planter, ep, defect, rng, role):
+    return edits.with_static_gripper(ep, {"easy": 1.0, "middle": 0.0, "hard": 0.5}[defect.level])
+
+
+def _clipped(planter, ep, defect, rng, role):
+    steps = {"easy": 6, "middle": 4, "hard": 2}[defect.level]
+    return edits.with_action_held(ep, 0, steps, 2, CLIP_LIMIT)
+
+
+def _jump(planter, ep, defect, rng, role):
+    step = int(rng.integers(1, 5))
+    dim = int(np.argmax(np.abs(ep.action[step, :2])))
+    size = {"easy": 1.0, "middle": 0.6, "hard": 0.3}[defect.level] * scene.MAX_STEP
+    return edits.with_action(ep, step, dim, -np.sign(ep.action[step, dim] or 1.0) * size)
+
+
+def _frozen_proprio(planter, ep, defect, rng, role):
+    steps = 10 if defect.level == "easy" else 4
+    start = int(rng.integers(1, ep.length - steps - 1))
+    jitter = 1e-4 if defect.level == "hard" else 0.0
+    edit = edits.held_rows(start, start + steps, jitter, seed=int(rng.integers(1 << 30)))
+    return edits.with_proprio_edit(ep, edit)
+
+
+def _random(planter, ep, defect, rng, role):
+    return edits.with_random_actions(ep, rng)
+
+
+PLANTS = {
+    "duplicate": _duplicate,
+    "idle": _idle,
+    "blank_frames": _blank,
+    "frozen_frames": _frozen_frames,
+    "placeholder_instruction": _placeholder,
+    "short": _short,
+    "outlier_action": _outlier,
+    "static_gripper": _static_gripper,
+    "clipped": _clipped,
+    "action_jump": _jump,
+    "frozen_proprio": _frozen_proprio,
+    "random_actions": _random,
+}
+CAMERA_KINDS = ("duplicate", "blank_frames", "frozen_frames")
 
 
 class DefectPlanter:
     """The ``plant`` hook of ``samples.generate_dataset`` for a plan: called with each
     canonical episode in generation order, returns it with its planted defect. ``roles``: the
-    cameras camera defects take turns on. ``truth``: (split, index) -> expected QA flags of
-    every planted episode."""
+    cameras camera defects take turns on. ``stuck``: the level of a stuck proprio sensor in
+    every episode (``STUCK_SENSORS``; None: none). ``tail``: the steps the standardizer drops
+    at an episode's end (bridge_dataset's last), which a short episode gets extra. ``truth``: (split, index) -> expected QA
+    flags of every planted episode; ``dataset_truth``: the dataset-level ones."""
 
     def __init__(
         self,
@@ -222,80 +295,92 @@ class DefectPlanter:
         *,
         seed: int = 0,
         roles: Sequence[str] = ("primary",),
+        stuck: str | None = None,
+        tail: int = 0,
     ):
         self.plan = dict(plan)
+        self.tail = tail
         self.seed = seed
         self.roles = tuple(roles)
+        self.stuck = stuck
         self._clean: dict[tuple[str, int], scene.CanonicalEpisode] = {}
-        self._turn = {"blank_frames": 0, "frozen_frames": 0}
+        self._turn = dict.fromkeys(CAMERA_KINDS, 0)
 
     @property
     def truth(self) -> dict[tuple[str, int], set[str]]:
         """(split, index) -> the flags `oxe qa` should give each planted episode."""
-        return {slot: set(EXPECTED_FLAGS[d.kind]) for slot, d in self.plan.items()}
+        return {slot: set(expected_flags(d.kind, d.level)) for slot, d in self.plan.items()}
+
+    @property
+    def accepted(self) -> dict[tuple[str, int], set[str]]:
+        """(split, index) -> every flag that is right for each planted episode (``truth``'s
+        and ``ALSO_RIGHT``'s)."""
+        return {
+            slot: set(expected_flags(d.kind, d.level) | ALSO_RIGHT.get(d.kind, frozenset()))
+            for slot, d in self.plan.items()
+        }
+
+    @property
+    def dataset_truth(self) -> list[dict]:
+        """The dataset-level defects planted: [{flag, field, dims, level}]."""
+        if self.stuck is None:
+            return []
+        dim = STUCK_SENSORS[self.stuck][0]
+        return [
+            {"flag": "constant_dimension", "field": "proprio", "dims": [dim], "level": self.stuck}
+        ]
 
     def _role(self, kind: str) -> str:
+        if kind not in self._turn:
+            return self.roles[0]
         role = self.roles[self._turn[kind] % len(self.roles)]
         self._turn[kind] += 1
         return role
 
     def __call__(self, ep: scene.CanonicalEpisode, split: str, index: int):
+        if self.stuck is not None:
+            dim, value, flicker = STUCK_SENSORS[self.stuck]
+            ep = edits.with_proprio_edit(ep, edits.held_column(dim, value, flicker=flicker))
         defect = self.plan.get((split, index))
         if defect is None:
             self._clean[(split, index)] = ep
             return ep
         rng = np.random.default_rng([self.seed, zlib.crc32(split.encode()), index, 17])
-        t = ep.length
-        kind = defect.kind
-        if kind == "duplicate":
-            if defect.source not in self._clean:
-                raise OxeError(f"duplicate {split}/{index}: source {defect.source} not seen yet")
-            return self._clean[defect.source]
-        if kind == "idle":
-            return with_idle(ep, int(rng.integers(2, t - 3)), int(rng.integers(4, 7)))
-        if kind == "blank_frames":
-            start = int(rng.integers(0, t - 8))
-            return with_blank_frames(ep, self._role(kind), start, start + int(rng.integers(4, 9)))
-        if kind == "frozen_frames":
-            role = self._role(kind)
-            if role == "wrist":
-                return with_frozen_frames(ep, role, 0, t)
-            start = int(rng.integers(1, t - 7))
-            return with_frozen_frames(ep, role, start, start + int(rng.integers(4, 7)))
-        if kind == "placeholder_instruction":
-            return _with(ep, instruction=PLACEHOLDER_TEXTS[index % len(PLACEHOLDER_TEXTS)])
-        if kind == "short":
-            return truncated(ep, 1 + index % 2)
-        if kind == "outlier_action":
-            value = float(rng.choice([-1.0, 1.0]))
-            return with_outlier(ep, int(rng.integers(0, t)), int(rng.integers(0, 3)), value)
-        if kind == "static_gripper":
-            return with_static_gripper(ep)
-        return with_random_actions(ep, rng)
+        return PLANTS[defect.kind](self, ep, defect, rng, self._role(defect.kind))
 
 
-def write_truth(path: str, plan: dict[tuple[str, int], Defect]) -> str:
+def write_truth(path: str, plan: dict[tuple[str, int], Defect], dataset: Sequence[dict] = ()):
     """Write the ground truth of a plan to ``path/planted_defects.json``: a list of {split,
-    index, defect, source, flags} sorted by (split, index). Returns the file's path."""
+    index, defect, level, source, flags, also_right} sorted by (split, index); and the dataset-level
+    defects (when any) to ``path/planted_dataset_defects.json``. Returns the first file."""
     rows = [
         {
             "split": s,
             "index": i,
             "defect": d.kind,
+            "level": d.level,
             "source": list(d.source) if d.source else None,
-            "flags": sorted(EXPECTED_FLAGS[d.kind]),
+            "flags": sorted(expected_flags(d.kind, d.level)),
+            "also_right": sorted(ALSO_RIGHT.get(d.kind, ())),
         }
         for (s, i), d in sorted(plan.items())
     ]
     target = files.join(path, TRUTH_FILE)
     files.write_json_atomically(target, rows)
+    if dataset:
+        files.write_json_atomically(files.join(path, DATASET_TRUTH_FILE), list(dataset))
     return target
 
 
-def read_truth(path: str) -> dict[tuple[str, int], set[str]]:
-    """The ground truth ``write_truth`` left in dataset dir ``path``: (split, index) -> flags."""
+def read_truth(path: str, also_right: bool = False) -> dict[tuple[str, int], set[str]]:
+    """The ground truth ``write_truth`` left in dataset dir ``path``: (split, index) -> flags
+    (with ``also_right``: the flags that are right as well, ``ALSO_RIGHT``)."""
     rows = files.read_json(files.join(path, TRUTH_FILE))
-    return {(r["split"], int(r["index"])): set(r["flags"]) for r in rows}
+    return {
+        (r["split"], int(r["index"])): set(r["flags"])
+        | set(r.get("also_right", []) if also_right else [])
+        for r in rows
+    }
 
 
 def generate_with_defects(
@@ -305,11 +390,15 @@ def generate_with_defects(
     *,
     roles: Sequence[str] = ("primary",),
     seed: int = 0,
+    stuck: str | None = None,
     **generate_kwargs,
 ) -> tuple[str, dict[tuple[str, int], set[str]]]:
-    """``samples.generate_dataset(name, out_dir, ...)`` with the plan's defects planted, and its
-    ground truth written beside the shards. Out: (dataset path, (split, index) -> flags)."""
-    planter = DefectPlanter(plan, seed=seed, roles=roles)
+    """``samples.generate_dataset(name, out_dir, ...)`` with the plan's defects planted (and a
+    stuck proprio sensor of level ``stuck`` in every episode), its ground truth written beside
+    the shards. Out: (dataset path, (split, index) -> flags)."""
+    std = registry.entries().get(name)
+    tail = int(bool(getattr(std, "drop_last_step", False)))
+    planter = DefectPlanter(plan, seed=seed, roles=roles, stuck=stuck, tail=tail)
     path = samples.generate_dataset(name, out_dir, seed=seed, plant=planter, **generate_kwargs)
-    write_truth(path, plan)
+    write_truth(path, plan, planter.dataset_truth)
     return path, planter.truth
