@@ -145,6 +145,9 @@ def write_conversion_record(run: FinishedRun, tally: Tally) -> None:
         "action_encoding": std.action.encoding,
         "cameras": {r: getattr(std.cameras, r) for r in layout.cameras},
         "language": std.language,
+        # where the proprio holds the end-effector pose (oxe qa's action-motion check reads it
+        # for standardizers the registry does not know, e.g. user spec files)
+        "motion": std.motion.as_json() if std.motion else None,
         "layout": {
             "image_sizes": {r: list(s) for r, s in layout.image_sizes.items()},
             "proprio_dim": layout.proprio_dim,
