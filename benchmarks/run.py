@@ -15,6 +15,7 @@ BENCHES = [
     "bench_convert",
     "bench_export",
     "bench_stream",
+    "bench_torch_stream",
     "bench_storage",
     "bench_scale_stream",
     "bench_memory",
