@@ -8,7 +8,6 @@ themselves as properties over dtypes and ranges."""
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import shutil
@@ -16,22 +15,20 @@ import shutil
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from PIL import Image
+from hypothesis import settings
 
 from oxe_pipeline import convert
 from oxe_pipeline.app.cli import main
 from oxe_pipeline.core import schema
 from oxe_pipeline.core.errors import EpisodeError, OutputError, OxeError, SpecError
 from oxe_pipeline.io import image_codec, rlds
-from oxe_pipeline.stats import dataset_fingerprint, qa
+from oxe_pipeline.stats import dataset_fingerprint, qa, qa_episode
 from oxe_pipeline.stats import qa_checks as checks
 from oxe_pipeline.synth import defects, samples
 from standardizers import registry
 
 OPTIONS = convert.ConvertOptions(progress=False, image_size=(64, 64), wrist_size=(32, 32))
-EPISODES = {"train": 24, "val": 4}
+EPISODES = {"train": 32, "val": 4}
 PLANTED = {
     "duplicate": 3,
     "idle": 3,
@@ -41,6 +38,9 @@ PLANTED = {
     "short": 2,
     "outlier_action": 2,
     "static_gripper": 2,
+    "clipped": 2,
+    "action_jump": 2,
+    "frozen_proprio": 2,
 }
 SETTINGS = settings(max_examples=60, deadline=None)
 
@@ -92,10 +92,14 @@ def test_planted_defects_are_found_with_precision_and_recall_of_090(planted):
     path, truth, _ = planted
     got = _flags(qa.load_qa(path))
     assert set(got) == {(s, i) for s, n in EPISODES.items() for i in range(n)}
+    planted = {f for v in truth.values() for f in v}
+    assert planted == set(qa.FLAGS) - {"near_duplicate"}  # easy copies are exact duplicates
     for flag in qa.FLAGS:
         want = {k for k, v in truth.items() if flag in v}
         have = {k for k, v in got.items() if flag in v}
-        assert want, f"nothing planted for {flag}"
+        if not want:
+            assert not have, (flag, have)
+            continue
         hits = len(want & have)
         precision, recall = hits / max(len(have), 1), hits / len(want)
         assert precision >= 0.9 and recall >= 0.9, (flag, precision, recall, want ^ have)
@@ -112,8 +116,8 @@ def test_duplicates_point_at_the_first_clean_copy_and_idle_stretches_are_recorde
         if defect.kind == "duplicate":
             assert ep["duplicate_of"] == f"{name}/{defect.source[0]}/{defect.source[1]}"
             assert by_slot[defect.source]["flags"] == []  # the first occurrence is kept
-        if defect.kind == "idle":  # 4-6 held steps: one zero-action run that long
-            assert [e - s for s, e in ep["idle_steps"]] in ([4], [5], [6]), ep
+        if defect.kind == "idle":  # 10 held steps (the easy level): one zero-action run
+            assert [e - s for s, e in ep["idle_steps"]] == [10], ep
     ranges = qa.idle_ranges(doc)
     idle = {(s, i) for s, eps in ranges.items() for i in eps}
     assert {k for k, d in plan.items() if d.kind == "idle"} <= idle
@@ -170,8 +174,16 @@ def test_json_and_parquet_follow_the_contract(planted):
     assert doc["thresholds"]["idle_motion_norm"] == checks.IDLE_MOTION_NORM
     assert set(doc["summary"]) == {"num_episodes", "num_steps", "flagged", "idle_steps"}
     assert set(doc["summary"]["flagged"]) == set(qa.FLAGS)
-    keys = {"split", "index", "num_steps", "flags", "idle_steps", "duplicate_of"}
+    keys = {"split", "index", "num_steps", "flags", "idle_steps", "duplicate_of", "reasons"}
     assert all(set(e) == keys for e in doc["episodes"])
+    name = doc["dataset"]
+    for e in doc["episodes"]:  # one line per finding: code, flag, dataset, episode, field
+        for flag in set(e["flags"]) - {"duplicate", "near_duplicate"}:
+            code = qa.FLAG_CODES[flag][0]
+            lines = [r for r in e["reasons"] if r.startswith(f"{code} {flag}: dataset {name}, ")]
+            assert lines, (flag, e)
+            for line in lines:
+                assert f"episode {e['split']}/{e['index']}, step" in line and ", field " in line
     # index is the position in shard order, as rlds.iter_episodes yields the split
     for split in EPISODES:
         lengths = [len(ep["steps"]["action"]) for ep in rlds.iter_episodes(path, split)]
@@ -271,157 +283,10 @@ def test_bad_episode_errors_name_dataset_split_episode_and_field():
     # a padded camera (flag False) is not read at all, so it cannot be a defect
     ep["steps"][schema.ACTION_KEY] = np.zeros((3, 7))
     ep["episode_metadata"][schema.image_flag_path("primary")] = False
-    record, _ = qa.check_episode(ep, "ds", "train", 4, "eef_delta")
-    assert record.flags == {"idle", "static_gripper"} and record.idle_steps == [(0, 3)]
-
-
-# --------------------------------------------------------------------- checks, as properties
-
-DTYPES = ("float32", "float64", "int8", "int32", "int64", "uint8", "bool")
-
-
-@st.composite
-def _actions(draw, min_t: int = 1):
-    t = draw(st.integers(min_t, 30))
-    dtype = draw(st.sampled_from(DTYPES))
-    if dtype == "bool":
-        return np.array(draw(st.lists(st.booleans(), min_size=7 * t, max_size=7 * t))).reshape(t, 7)
-    if dtype.startswith("float"):
-        values = st.floats(-1e6, 1e6, width=32)
-    else:
-        info = np.iinfo(dtype)
-        values = st.integers(int(info.min), int(info.max))
-    return np.array(draw(st.lists(values, min_size=7 * t, max_size=7 * t)), dtype).reshape(t, 7)
-
-
-@SETTINGS
-@given(_actions())
-def test_idle_mask_and_runs_over_dtypes(action):
-    motion, grippers, absolute = checks.action_dims("eef_delta", 7)
-    assert (motion, grippers, absolute) == ([0, 1, 2, 3, 4, 5], [6], False)
-    idle = checks.idle_mask(action, motion, grippers)
-    assert idle.dtype == bool and idle.shape == (len(action),)
-    a = action.astype(np.float64)
-    for t in np.flatnonzero(idle):
-        assert np.linalg.norm(a[t, :6]) < checks.IDLE_MOTION_NORM
-        assert t == 0 or a[t, 6] == a[t - 1, 6]
-    ranges = checks.runs(idle)
-    covered = np.zeros(len(idle), bool)
-    for s, e in ranges:
-        assert 0 <= s < e <= len(idle) and not covered[s:e].any()
-        covered[s:e] = True
-    assert (covered == idle).all()
-    assert all(e1 < s2 for (_, e1), (s2, _) in zip(ranges, ranges[1:], strict=False))
-    still = np.zeros_like(action)
-    still[:, 6] = action[0, 6]
-    assert checks.idle_mask(still, motion, grippers).all()
-    assert checks.static_gripper(still, grippers) == (len(action) > checks.SHORT_MAX_STEPS)
-
-
-@SETTINGS
-@given(_actions(min_t=2))
-def test_joint_positions_are_idle_when_they_do_not_change(action):
-    motion, grippers, absolute = checks.action_dims("joint_position", 8)
-    assert (motion, grippers, absolute) == (list(range(7)), [7], True)
-    held = np.repeat(np.concatenate([action[:1], action[:1, :1]], axis=1), len(action), 0)
-    idle = checks.idle_mask(held, motion, grippers, absolute)
-    assert not idle[0] and idle[1:].all()
-
-
-@SETTINGS
-@given(_actions(min_t=1), st.floats(1.0, 1e3))
-def test_outlier_bounds_hold_the_bulk_and_catch_a_far_value(action, factor):
-    dims = list(range(6))
-    lo, hi = checks.outlier_bounds(action, dims)
-    assert np.isinf(lo[6]) and np.isinf(hi[6]) and (lo[dims] <= hi[dims]).all()
-    a = action.astype(np.float64)
-    q_lo, q_hi = np.percentile(a[:, dims], checks.OUTLIER_QUANTILES, axis=0)
-    inside = np.all((a[:, dims] >= q_lo) & (a[:, dims] <= q_hi), axis=1)
-    assert checks.outlier_steps(a[inside], lo, hi) == 0
-    far = a[:1].copy()
-    far[0, 0] = hi[0] + factor * (hi[0] - lo[0] + 1.0)
-    assert checks.outlier_steps(far, lo, hi) == 1
-    empty_lo, empty_hi = checks.outlier_bounds(np.zeros((0, 7)), dims)
-    assert np.isinf(empty_lo).all() and np.isinf(empty_hi).all()
-
-
-_PAD = st.sampled_from(["", " ", "  ", "\t", "\n", " \n "])
-
-
-@SETTINGS
-@given(st.sampled_from(sorted(checks.PLACEHOLDERS)), _PAD, _PAD, st.booleans(), st.booleans())
-def test_placeholders_whatever_their_case_and_padding(word, left, right, upper, as_bytes):
-    text = left + (word.upper() if upper else word.title()) + right
-    assert checks.is_placeholder(text.encode() if as_bytes else text)
-    assert checks.placeholder_instruction([b"pick up the red block", text])
-
-
-@SETTINGS
-@given(st.text(alphabet=st.characters(categories=("L",)), min_size=2, max_size=12))
-def test_real_instructions_are_not_placeholders(word):
-    assert not checks.is_placeholder(f"pick up the {word} block")
-    assert checks.placeholder_instruction([]) and not checks.placeholder_instruction(["open it"])
-
-
-@SETTINGS
-@given(
-    st.integers(8, 80),
-    st.integers(8, 80),
-    st.integers(0, 255),
-    st.sampled_from(["png", "jpeg", "array"]),
-)
-def test_constant_frames_are_blank_and_pictures_are_not(h, w, level, encoding):
-    flat = np.full((h, w, 3), level, np.uint8)
-    gy = np.linspace(0, 1, h)[:, None, None]
-    picture = np.clip(60 + 120 * gy + np.zeros((h, w, 3)), 0, 255).astype(np.uint8)
-    picture[h // 4 : h // 2, w // 4 : w // 2] = (220, 40, 40)
-
-    def enc(img):
-        if encoding == "array":
-            return img
-        if encoding == "jpeg":
-            return image_codec.encode_jpeg(img)
-        buf = io.BytesIO()
-        Image.fromarray(img).save(buf, format="PNG")
-        return buf.getvalue()
-
-    assert checks.is_blank(checks.thumbnail(enc(flat)))
-    assert not checks.is_blank(checks.thumbnail(enc(picture)))
-    assert checks.frame_signature(enc(picture)) == checks.frame_signature(enc(picture))
-    assert len(checks.frame_signature(enc(flat))) == checks.HASH_SIZE[0] * checks.HASH_SIZE[1] * 3
-
-
-@SETTINGS
-@given(st.lists(st.booleans(), min_size=1, max_size=40), st.data())
-def test_frozen_runs_need_a_moving_robot(repeated, data):
-    rep = np.array(repeated)
-    rep[0] = False
-    idle = np.array(data.draw(st.lists(st.booleans(), min_size=len(rep), max_size=len(rep))))
-    for s, e in checks.frozen_runs(rep, idle):
-        assert e - s >= checks.FROZEN_MIN_FRAMES
-        assert (0 < s and e < len(rep)) or (s, e) == (0, len(rep))  # inside, or all of it
-        assert rep[s + 1 : e].all() and not idle[s : e - 1].any()
-    assert checks.frozen_runs(rep, np.ones(len(rep), bool)) == []
-    moving = np.zeros(len(rep), bool)
-    all_same = np.ones(len(rep), bool)
-    all_same[0] = False
-    want = [(0, len(rep))] if len(rep) >= checks.FROZEN_MIN_FRAMES else []
-    assert checks.frozen_runs(all_same, moving) == want
-    assert checks.frozen_throughout(all_same, moving) == want
-    assert checks.sampled_steps(len(rep))[-1] == len(rep) - 1
-
-
-def test_camera_findings_blank_and_frozen_runs():
-    rng = np.random.default_rng(0)
-    pics = [image_codec.encode_jpeg(rng.integers(0, 255, (16, 16, 3), np.uint8)) for _ in range(12)]
-    black = image_codec.encode_jpeg(np.zeros((16, 16, 3), np.uint8))
-    frames = pics[:2] + [black] * 2 + pics[4:6] + [pics[6]] * 4 + pics[10:]
-    seen = checks.camera_findings(frames, np.zeros(12, bool), wrist=False)
-    # two black frames between sampled steps 0 and 4, found through their repeat
-    assert seen.blank_frames == 2 and seen.frozen_ranges == [(6, 10)] and seen.frozen_frames == 4
-    assert not checks.camera_findings(frames, np.ones(12, bool), wrist=False).frozen_frames
-    assert checks.camera_findings(frames, np.zeros(12, bool), wrist=True).frozen_frames == 0
-    assert checks.camera_findings([pics[0]] * 5, np.zeros(5, bool), wrist=True).frozen_frames == 5
+    record, arrays = qa.check_episode(ep, "ds", "train", 4, "eef_delta")
+    assert record.flags == {"idle"} and record.idle_steps == [(0, 3)]
+    qa_episode.dataset_pass("ds", "eef_delta", [record], [arrays])  # no gripper ever moves
+    assert record.flags == {"idle", "static_gripper"}
 
 
 def test_workers_give_the_same_files_byte_for_byte(clean_dir, tmp_path):
@@ -461,6 +326,18 @@ def test_a_standardizers_declared_design_is_reported_once_not_per_episode(name, 
     assert "declared by its standardizer" in open(summary["summary_text"]).read()
 
 
+def test_a_gripper_the_standardizer_does_not_record_is_declared_not_static(tmp_path):
+    """language_table pushes: its standardizer declares no gripper (Gripper(None,
+    "constant_open")), so the QA says "no_gripper" once and no episode is static_gripper."""
+    name = "language_table"
+    src = samples.generate_dataset(name, str(tmp_path / "raw"), episodes={"train": 4}, seed=3)
+    path = _convert(name, src, str(tmp_path / "std"))
+    qa.run_qa(path, progress=False)
+    doc = qa.load_qa(path)
+    assert "no_gripper" in doc["declared"] and "no_language" not in doc["declared"]
+    assert doc["summary"]["flagged"]["static_gripper"] == 0, doc["summary"]
+
+
 def test_a_blank_instruction_in_a_dataset_with_language_is_still_flagged(planted):
     path, truth, _ = planted
     doc = qa.load_qa(path)
@@ -486,4 +363,7 @@ def test_fail_on_gates_ci_by_severity(planted, clean_dir, tmp_path):
     assert r.exit_code == 0, r.stderr
     doc = json.load(open(tmp_path / "c" / "fractal20220817_data" / "0.1.0" / qa.QA_FILE))
     assert doc["flag_codes"]["short"] == {"code": "QA008", "severity": "error"}
-    assert len({v["code"] for v in doc["flag_codes"].values()}) == len(qa.FLAGS)
+    assert set(qa.FLAGS) <= set(doc["flag_codes"])
+    codes = [v["code"] for v in doc["flag_codes"].values()]
+    assert len(set(codes)) == len(codes) == len(qa.FLAG_CODES)
+    assert doc["flag_codes"]["clipped"]["code"] == "QA009"

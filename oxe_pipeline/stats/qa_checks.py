@@ -78,9 +78,17 @@ STATS_KEYS = ("mean", "std", "min", "max")
 NEAR_POINTS = 16  # the action trajectory resampled to this many points
 NEAR_FRAMES = 6  # thumbnails of this many of the sampled frames, at fixed shares of the episode
 NEAR_THUMB = (16, 16)  # each a grayscale thumbnail of this (h, w), from the THUMB_SIZE one
-NEAR_ACTION_TOL = 0.15  # relative RMS difference of two normalized trajectories
-NEAR_THUMB_TOL = 12.0  # gray levels (0-255): the largest thumbnail difference of near copies
-NEAR_BANDS = 6  # bucket keys per episode (LSH bands, each over every coarse feature)
+# two near copies: trajectories within NEAR_ACTION_TOL relative RMS (1 mm of noise on the
+# generated world's 2 cm steps gives 0.05, rounding to a millimetre 0.02; unrelated episodes
+# of the same length differ by 0.13 and more) and every thumbnail pixel within NEAR_THUMB_TOL
+# gray levels (a JPEG round trip at quality 40 with a halving resize moves one by up to 21; a
+# block a centimetre off changes the pixels on its edges by its contrast, 60 and more)
+NEAR_ACTION_TOL = 0.1
+NEAR_THUMB_TOL = 32.0
+# bucket keys per episode (LSH bands, each over every coarse feature): with 12, on 80 generated
+# episodes every re-encoded, noised copy shared a key with its original and none of the 3160
+# unrelated pairs shared one (6 bands missed 9 copies)
+NEAR_BANDS = 12
 NEAR_BIN = 1.0  # the coarse features' bin width (each band shifts its grid at random)
 # placeholder_instruction: an instruction that is, after stripping whitespace, surrounding
 # quotes and trailing dots and lowercasing, one of these
@@ -145,7 +153,7 @@ def action_dims(encoding: str | None, dim: int) -> tuple[list[int], list[int], b
     return motion, grippers, encoding not in (None, "eef_delta")
 
 
-def _matrix(values, dtype=np.float64) -> np.ndarray:
+def as_matrix(values, dtype=np.float64) -> np.ndarray:
     """Per-step values as [T, A] (a [T] vector becomes [T, 1]; T may be 0)."""
     a = np.asarray(values, dtype)
     if a.ndim == 1:
@@ -165,7 +173,7 @@ def idle_mask(
     (IDLE_MOTION_NORM; FROZEN_MOTION_NORM for what a camera shows) and every gripper dim equals
     the previous step's (step 0: the norm only). ``absolute``: the motion is the change of the
     motion dims from the previous step (step 0 never idle)."""
-    a = _matrix(action)
+    a = as_matrix(action)
     moving = a[:, list(motion)]
     if absolute:
         moving = np.diff(moving, axis=0, prepend=np.full((1, moving.shape[1]), np.inf))
@@ -199,7 +207,7 @@ def static_gripper(action: np.ndarray, grippers: Sequence[int]) -> bool:
     """In: action [T, A], the gripper dims. Out: True when no gripper dim ever changes over an
     episode longer than SHORT_MAX_STEPS (a short episode is flagged `short` instead); False
     when there is no gripper dim."""
-    a = _matrix(action, None)
+    a = as_matrix(action, None)
     if not len(grippers) or is_short(len(a)):
         return False
     g = a[:, list(grippers)]
@@ -209,7 +217,7 @@ def static_gripper(action: np.ndarray, grippers: Sequence[int]) -> bool:
 def first_gripper_change(action: np.ndarray, grippers: Sequence[int]) -> int | None:
     """In: action [T, A], the gripper dims. Out: the first step t >= 1 whose gripper command
     differs from step t-1's, or None when it never changes (or there is no gripper dim)."""
-    g = _matrix(action, None)[:, list(grippers)]
+    g = as_matrix(action, None)[:, list(grippers)]
     if not g.shape[1] or len(g) < 2:
         return None
     changed = np.flatnonzero(np.any(g[1:] != g[:-1], axis=1))
@@ -220,7 +228,7 @@ def outlier_bounds(actions: np.ndarray, dims: Sequence[int]) -> tuple[np.ndarray
     """The robust range of each action dim over a dataset. In: every step's action [N, A] and
     the dims to check. Out: (lo, hi), float64 [A] each: [q01 - K*R, q99 + K*R] with
     R = max(q99 - q01, OUTLIER_MIN_RANGE) on ``dims``, (-inf, inf) elsewhere and when N = 0."""
-    a = _matrix(actions)
+    a = as_matrix(actions)
     lo = np.full(a.shape[1], -np.inf)
     hi = np.full(a.shape[1], np.inf)
     dims = [d for d in dims if d < a.shape[1]]
@@ -235,7 +243,7 @@ def outlier_bounds(actions: np.ndarray, dims: Sequence[int]) -> tuple[np.ndarray
 def outlier_steps(action: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:
     """In: action [T, A] and the bounds of ``outlier_bounds``. Out: how many steps have a dim
     outside [lo, hi]."""
-    a = _matrix(action)
+    a = as_matrix(action)
     return int(np.sum(np.any((a < lo) | (a > hi), axis=1)))
 
 

@@ -17,7 +17,7 @@ every thumbnail pixel within NEAR_THUMB_TOL gray levels (when both have frames).
 
 ``near_keys`` are LSH bucket keys: NEAR_BANDS keys, each the hash of the band number, the step
 count and the coarse features (the trajectory averaged over 4 segments; the first and last
-thumbnail averaged over a 4x4 grid, less the frame's mean, in 16-level units) on a grid of
+thumbnail averaged over a 4x4 grid, less the frame's mean, in 32-level units) on a grid of
 NEAR_BIN shifted by a fixed random offset per band and feature. Two near copies differ in each
 feature by a small share of a bin, so each band puts them in the same bucket with high
 probability and one of the bands almost surely; unrelated episodes differ by whole bins in
@@ -39,7 +39,7 @@ _HEADER = struct.Struct("<BIBBf")  # version, steps, action width, frames, scale
 _QUANT = 32.0  # trajectory quantum: 1/32 of the episode's scale
 _SEGMENTS = 4  # coarse trajectory features per dim
 _GRID = 4  # coarse thumbnail features: a GRID x GRID average of a frame
-_LEVELS = 16.0  # coarse thumbnail unit, gray levels
+_LEVELS = 32.0  # coarse thumbnail unit, gray levels
 _SEED = 0x5E1F
 
 

@@ -27,7 +27,7 @@ def _values(per_episode: Sequence[np.ndarray], width: int) -> np.ndarray:
 def constant_dims(values: np.ndarray) -> list[int]:
     """In: every step's values [N, D] of a dataset (any real dtype). Out: the dims whose spread
     max - min is at most CONSTANT_TOL * max(1, largest magnitude); [] when N = 0."""
-    v = np.asarray(values, np.float64).reshape(len(values), -1)
+    v = checks.as_matrix(values)
     if not len(v):
         return []
     lo, hi = v.min(axis=0), v.max(axis=0)
@@ -40,7 +40,7 @@ def constant_dims(values: np.ndarray) -> list[int]:
 def continuous_dims(values: np.ndarray, skip: Sequence[int] = ()) -> list[int]:
     """In: every step's values [N, D]. Out: the dims not in ``skip`` taking at least
     CLIP_MIN_DISTINCT distinct values (a gripper or a flag takes a few: never clipped)."""
-    v = np.asarray(values).reshape(len(values), -1)
+    v = checks.as_matrix(values, None)
     return [
         d
         for d in range(v.shape[1])
@@ -70,7 +70,7 @@ def clip_limits(
     field, as stored) and the dims to check (``continuous_dims``). Out: (dim, side) -> value for
     each min or max of a dim that at least CLIP_MIN_EPISODES episodes with different series of
     that dim reach (exact copies count once)."""
-    arrays = [np.asarray(a).reshape(len(a), -1) for a in per_episode]
+    arrays = [checks.as_matrix(a, None) for a in per_episode]
     width = arrays[0].shape[1] if arrays else 0
     cat = _values(arrays, width)
     out: dict[tuple[int, str], float] = {}
@@ -91,7 +91,7 @@ def clip_limits(
 def clipped_runs(values: np.ndarray, limits: Mapping[tuple[int, str], float]) -> list[BoundRun]:
     """In: one episode's values [T, D] (the same field and dtype ``clip_limits`` saw) and its
     limits. Out: the runs of at least CLIP_MIN_RUN steps exactly at a limit, by dim and start."""
-    v = np.asarray(values).reshape(len(values), -1)
+    v = checks.as_matrix(values, None)
     found = []
     for (d, side), value in sorted(limits.items()):
         for s, e in checks.runs(v[:, d] == v.dtype.type(value)):
@@ -109,7 +109,7 @@ def action_changes(
     """In: one episode's actions [T, A], ``idle_mask`` bool [T], the ``outlier_bounds`` (lo, hi)
     [A]. Out: float64 [T-1, A], |a[t] - a[t-1]| at row t-1, NaN where step t or t-1 is idle
     (a stop or a start) or outside the bounds in that dim (an outlier, flagged as such)."""
-    a = checks._matrix(action)
+    a = checks.as_matrix(action)
     if len(a) < 2:
         return np.zeros((0, a.shape[1]))
     with np.errstate(over="ignore", invalid="ignore"):
@@ -128,7 +128,7 @@ def change_scale(
     (with a kept change) of their largest change, at least JUMP_RANGE_FLOOR times the dim's
     robust range (its OUTLIER_QUANTILES, so outliers do not widen it); inf on other dims and
     where no episode has a kept change."""
-    v = np.asarray(values, np.float64).reshape(len(values), -1)
+    v = checks.as_matrix(values)
     out = np.full(v.shape[1], np.inf)
     for d in dims:
         largest = [np.nanmax(c[:, d]) for c in changes if len(c) and np.isfinite(c[:, d]).any()]
@@ -162,7 +162,7 @@ def frozen_proprio_runs(
     dataset. Out: the step ranges [start, end) of at least FROZEN_MIN_FRAMES steps whose
     proprio on ``dims`` repeats exactly while the actions command motion (``stalled_runs``);
     [] without dims."""
-    p = np.asarray(proprio).reshape(len(proprio), -1)[:, list(dims)]
+    p = checks.as_matrix(proprio, None)[:, list(dims)]
     if not p.shape[1] or len(p) < 2:
         return []
     repeated = np.zeros(len(p), bool)
@@ -176,14 +176,14 @@ def frozen_proprio_runs(
 def moments(values: np.ndarray) -> dict[str, np.ndarray]:
     """Every step's values [N, D] (N >= 1) -> float64 [D] mean, std (ddof 0), min, max, as
     dataset_statistics.json states them."""
-    v = np.asarray(values, np.float64).reshape(len(values), -1)
+    v = checks.as_matrix(values)
     return {"mean": v.mean(0), "std": v.std(0), "min": v.min(0), "max": v.max(0)}
 
 
 def _field_mismatches(where: str, field: str, stated: Any, values: np.ndarray) -> list[dict]:
     """What of one field's stated statistics {mean, std, min, max: [D]} the values [N, D]
     contradict: one entry per key with the dims, stated and actual numbers."""
-    v = np.asarray(values, np.float64).reshape(len(values), -1)
+    v = checks.as_matrix(values)
     if not len(v):
         return []
     if not isinstance(stated, Mapping):
