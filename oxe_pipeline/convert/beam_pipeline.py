@@ -15,7 +15,6 @@ order, and with it every byte of the statistics, does not depend on the runner."
 
 from __future__ import annotations
 
-import importlib.util
 from collections.abc import Sequence
 
 from oxe_pipeline import stats
@@ -38,11 +37,8 @@ from oxe_pipeline.convert.units import (
     split_stats_path,
     unit_statistics,
 )
-from oxe_pipeline.core import files
+from oxe_pipeline.core import beam_runner, files
 from oxe_pipeline.core.errors import EpisodeError, OutputError, OxeError
-
-# Runners Beam knows only by their full class path, under the short name users type
-RUNNER_PATHS = {"DaskRunner": "apache_beam.runners.dask.dask_runner.DaskRunner"}
 
 
 def run_pipeline(
@@ -69,7 +65,8 @@ def run_pipeline(
             import apache_beam as beam  # only here: --workers needs no Beam
             from apache_beam.options.pipeline_options import PipelineOptions
 
-            pipeline = beam.Pipeline(options=PipelineOptions(runner_args(options, len(pieces))))
+            args = beam_runner.runner_args(options.runner, options.pipeline_args, len(pieces))
+            pipeline = beam.Pipeline(options=PipelineOptions(args))
             with pipeline:
                 (
                     pipeline
@@ -87,7 +84,7 @@ def run_pipeline(
             f"{type(exc).__name__}: {exc}"
         ) from exc
     finally:
-        _release_runner(getattr(pipeline, "result", None))
+        beam_runner.release_runner(getattr(pipeline, "result", None))
     write_split_statistics(converter.std.name, units, staging_dir)
 
 
@@ -101,26 +98,6 @@ def _piece_episodes(options: ConvertOptions, num_units: int, staging_dir: str) -
     return PIECE_EPISODES if _several_workers(options) else None
 
 
-def runner_args(options: ConvertOptions, num_pieces: int) -> list[str]:
-    """The Beam arguments of a run: ``--runner`` (a short name Beam does not register, such as
-    DaskRunner, as its class path) and the options' pass-through arguments.
-
-    On Dask each piece (each unit, when units are not split) gets its own partition unless the
-    arguments set a partitioning: the DaskRunner turns Create into a dask.bag of 128 elements
-    per partition and Reshuffle into nothing, which would leave a whole conversion to one
-    worker."""
-    runner = RUNNER_PATHS.get(options.runner, options.runner)
-    args = [f"--runner={runner}", *options.pipeline_args]
-    if runner == RUNNER_PATHS["DaskRunner"]:
-        _check_dask_installed()
-        partitioned = any(
-            a.startswith(("--dask_npartitions", "--dask_partition_size")) for a in args
-        )
-        if not partitioned:
-            args.append(f"--dask_npartitions={max(1, num_pieces)}")
-    return args
-
-
 def _several_workers(options: ConvertOptions) -> bool:
     """Whether the runner may run several pieces at once: any runner but the DirectRunner with
     one worker (its default), where pieces would only add the assembly of their parts."""
@@ -128,31 +105,13 @@ def _several_workers(options: ConvertOptions) -> bool:
 
     if options.workers > 1:
         return True
-    if RUNNER_PATHS.get(options.runner, options.runner) not in ("DirectRunner", "direct"):
+    if beam_runner.RUNNER_PATHS.get(options.runner, options.runner) not in (
+        "DirectRunner",
+        "direct",
+    ):
         return True
     workers = PipelineOptions(list(options.pipeline_args)).view_as(DirectOptions)
     return workers.direct_num_workers != 1  # 0: one per CPU
-
-
-def _check_dask_installed() -> None:
-    missing = [m for m in ("dask", "distributed") if importlib.util.find_spec(m) is None]
-    if missing:
-        raise OutputError(
-            f"--runner DaskRunner needs the {' and '.join(missing)} package(s): "
-            "pip install 'apache-beam[dask]'"
-        )
-
-
-def _release_runner(result) -> None:
-    """Close what a run leaves open: the DaskRunner's result holds a connected dask.distributed
-    Client (and its futures), which Beam never closes."""
-    client = getattr(result, "client", None)
-    if client is None:
-        return
-    try:
-        client.cancel(list(getattr(result, "futures", None) or []))
-    finally:
-        client.close()
 
 
 def _raise_reported_failure(staging_dir: str) -> None:

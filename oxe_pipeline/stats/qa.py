@@ -21,51 +21,51 @@ sampled frames (``qa_checks.sampled_steps``) and runs of repeated frames.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import os
 import sys
 import time
 from collections.abc import Sequence
-from typing import Any
 
-from oxe_pipeline.core import files, schema
+from oxe_pipeline.core import files
 from oxe_pipeline.core.errors import OutputError, OxeError, SpecError
 from oxe_pipeline.core.local_pool import forked_pool
-from oxe_pipeline.io import rlds
-from oxe_pipeline.stats import qa_checks as checks
-from oxe_pipeline.stats import qa_report
+from oxe_pipeline.stats import qa_groups, qa_pipeline, qa_report
+from oxe_pipeline.stats import qa_steps as steps
 from oxe_pipeline.stats.dataset import current_fingerprint, find_datasets
 from oxe_pipeline.stats.qa_episode import (  # re-exported: the flags are part of qa's contract
     FLAG_CODES,
     FLAGS,
-    EpisodeArrays,
     EpisodeQA,
     check_episode,
-    dataset_pass,
-    declared_design,
+)
+from oxe_pipeline.stats.qa_steps import (  # re-exported: the files and names of the contract
+    QA_FILE,
+    QA_TABLE,
+    QA_VERSION,
+    DatasetQA,
+    check_shard,
+    dataset_name,
+    qa_document,
 )
 
-QA_VERSION = 1
-QA_FILE = "oxe_qa.json"
-QA_TABLE = "oxe_qa.parquet"
-
-
-@dataclasses.dataclass
-class DatasetQA:
-    """A dataset's findings: its NAME (folder name), path, fingerprint, episodes in (split,
-    index) order, where its files go."""
-
-    name: str
-    path: str
-    fingerprint: str
-    episodes: list[EpisodeQA]
-    out_dir: str
-    declared: list[str] = dataclasses.field(default_factory=list)
-
-
-def dataset_name(path: str) -> str:
-    """NAME of a dataset at DATA_DIR/NAME/VERSION: the folder above the version."""
-    return files.basename(files.dirname(path.rstrip("/")))
+__all__ = [
+    "FLAGS",
+    "FLAG_CODES",
+    "QA_FILE",
+    "QA_TABLE",
+    "QA_VERSION",
+    "DatasetQA",
+    "EpisodeQA",
+    "check_episode",
+    "check_shard",
+    "dataset_name",
+    "excluded_episodes",
+    "idle_ranges",
+    "load_qa",
+    "qa_document",
+    "qa_fingerprint",
+    "run_qa",
+]
 
 
 def qa_fingerprint(path: str) -> str:
@@ -73,7 +73,7 @@ def qa_fingerprint(path: str) -> str:
     return current_fingerprint(path)
 
 
-# ------------------------------------------------------------------------------ one dataset
+# ------------------------------------------------------------------------- in this process
 
 
 @contextlib.contextmanager
@@ -86,108 +86,49 @@ def _workers(workers: int):
         yield pool
 
 
-def _progress(total: int, enabled: bool):
-    """A tqdm bar over episodes on stderr (count, rate, time left); a stub when disabled."""
+def _progress(total: int, initial: int, enabled: bool):
+    """A tqdm bar over episodes on stderr (count, rate, time left; ``initial`` of ``total``
+    were checked by an earlier run); a stub when disabled."""
     from tqdm import tqdm  # lazily: only a run with a bar needs it
 
     return tqdm(
-        total=total, unit="ep", desc="qa", disable=not enabled, file=sys.stderr, dynamic_ncols=True
+        total=total,
+        initial=initial,
+        unit="ep",
+        desc="qa",
+        disable=not enabled,
+        file=sys.stderr,
+        dynamic_ncols=True,
     )
 
 
-def scan_dataset(source: rlds.SourceDataset, path: str, out_dir: str, bar, pool=None) -> DatasetQA:
-    """Check every episode of a dataset (splits by name, episodes in shard order), then flag
-    the steps outside the dataset's action bounds. Out: the DatasetQA without duplicates.
-    pool: an executor whose processes check the shards in parallel (the same result)."""
-    name = dataset_name(path)
-    encoding = _action_encoding(source, path)
-    declared = declared_design(rlds.read_conversion(path))
-    jobs, start = [], {}
-    for split in sorted(source.splits):
-        for shard in source.shards[split]:
-            at = start.get(split, 0)
-            jobs.append((name, source.features, split, shard.path, at, encoding, declared))
-            start[split] = start.get(split, 0) + shard.num_episodes
+def _members(plan: steps.DatasetPlan, bar, pool) -> list[tuple]:
+    """One dataset's members for ``dataset_records``: its stored records, else its shards
+    checked here (or on the pool's processes, in plan order)."""
+    if plan.stored:
+        return [steps.stored_member(plan)]
     if pool is None:
-        parts = [check_shard(*job, bar=bar) for job in jobs]
-    else:
-        futures = [pool.submit(check_shard, *job) for job in jobs]
-        parts = []
-        for job, future in zip(jobs, futures, strict=True):
-            parts.append(future.result())
-            bar.set_description(f"qa {name}/{job[2]}")
-            bar.update(len(parts[-1]))
-    episodes = [record for part in parts for record, _ in part]
-    dataset_pass(name, encoding, episodes, [arrays for part in parts for _, arrays in part])
-    return DatasetQA(name, path, qa_fingerprint(path), episodes, out_dir, declared)
+        return steps.episode_members(check_shard(*job, bar=bar) for job in plan.jobs)
+    futures = [pool.submit(check_shard, *job) for job in plan.jobs]
+    parts = []
+    for job, future in zip(plan.jobs, futures, strict=True):
+        parts.append(future.result())
+        bar.set_description(f"qa {plan.name}/{job[2]}")
+        bar.update(len(parts[-1]))
+    return steps.episode_members(parts)
 
 
-def _action_encoding(source: rlds.SourceDataset, path: str) -> str | None:
-    """The dataset's action encoding: its conversion record's, else its first episode's."""
-    encoding = rlds.read_conversion(path).get("action_encoding")
-    if encoding is None:
-        for split in sorted(source.splits):
-            for ep in rlds.iter_episodes(source, split, limit=1):
-                raw = ep["episode_metadata"].get("episode_metadata/action_encoding")
-                return schema.as_text(raw) if raw else None
-    return encoding
-
-
-def check_shard(
-    name: str,
-    features,
-    split: str,
-    shard: str,
-    start: int,
-    encoding: str | None,
-    declared: Sequence[str] = (),
-    bar=None,
-) -> list[tuple[EpisodeQA, EpisodeArrays]]:
-    """``check_episode`` over one shard's episodes (numbered from ``start`` in their split) ->
-    [(findings, the arrays the dataset-level checks need)] in shard order."""
-    parser = rlds.EpisodeParser(features)
-    out = []
-    if bar is not None:
-        bar.set_description(f"qa {name}/{split}")
-    for offset, data in enumerate(rlds.read_records(shard)):
-        episode = parser.parse(data)
-        out.append(check_episode(episode, name, split, start + offset, encoding, declared))
-        if bar is not None:
-            bar.update(1)
-    return out
-
-
-def mark_duplicates(datasets: list[DatasetQA]) -> None:
-    """Flag every episode whose key an earlier one has, in (NAME, path, split, index) order:
-    it gets ``duplicate`` and ``duplicate_of = "NAME/split/index"`` of the first occurrence."""
-    first: dict[bytes, str] = {}
-    for ds in sorted(datasets, key=lambda d: (d.name, d.path)):
-        for ep in sorted(ds.episodes, key=lambda e: (e.split, e.index)):
-            if ep.key in first:
-                ep.duplicate_of = first[ep.key]
-                ep.flags.add("duplicate")
-            else:
-                first[ep.key] = f"{ds.name}/{ep.split}/{ep.index}"
-
-
-def qa_document(ds: DatasetQA) -> dict[str, Any]:
-    """The ``oxe_qa.json`` content of one checked dataset (see the module docstring)."""
-    eps = sorted(ds.episodes, key=lambda e: (e.split, e.index))
-    return {
-        "qa_version": QA_VERSION,
-        "dataset": ds.name,
-        "fingerprint": ds.fingerprint,
-        "declared": list(ds.declared),
-        "flag_codes": {f: {"code": c, "severity": v} for f, (c, v) in FLAG_CODES.items()},
-        "thresholds": checks.thresholds(),
-        "summary": {
-            "num_episodes": len(eps),
-            "num_steps": sum(e.num_steps for e in eps),
-            "flagged": {f: sum(f in e.flags for e in eps) for f in FLAGS},
-            "idle_steps": sum(e - s for ep in eps for s, e in ep.idle_steps),
-        },
-        "episodes": [e.as_json() for e in eps],
-    }
+def _run_here(plans: Sequence[steps.DatasetPlan], bar, workers: int) -> list[dict]:
+    """The run in this process (shards on ``workers`` forked processes when > 1), grouping
+    duplicates with dicts; out: each dataset's QA document, in plan order."""
+    done = {}
+    with _workers(workers) as pool:
+        for plan in plans:
+            done[plan.ds_id] = steps.dataset_records(plan, _members(plan, bar, pool))
+    marks = qa_groups.group_marks(
+        ((p.ds_id, p.name, p.path, done[p.ds_id][0]) for p in plans), qa_groups.near_verifier()
+    )
+    return [steps.write_dataset(p, *done[p.ds_id], marks.get(p.ds_id, [])) for p in plans]
 
 
 # ------------------------------------------------------------------------------------ a run
@@ -223,51 +164,62 @@ def _plan(path_or_data_dir: str, out: str | None) -> tuple[list[tuple[str, str]]
     return plan, summary_dir
 
 
+def _row(plan: steps.DatasetPlan, doc: dict) -> dict:
+    """A dataset's line of the run summary, from its QA document."""
+    return {
+        "dataset": plan.name,
+        "path": plan.path,
+        "qa_json": files.join(plan.out_dir, QA_FILE),
+        "qa_parquet": files.join(plan.out_dir, QA_TABLE),
+        "fingerprint": doc["fingerprint"],
+        "declared": doc["declared"],
+        "reused": plan.stored,
+        **doc["summary"],
+    }
+
+
 def run_qa(
-    path_or_data_dir: str, out: str | None = None, progress: bool = True, workers: int = 1
+    path_or_data_dir: str,
+    out: str | None = None,
+    progress: bool = True,
+    workers: int = 1,
+    runner: str | None = None,
+    pipeline_args: Sequence[str] = (),
 ) -> dict:
     """Check a standardized dataset (DATA_DIR/NAME/VERSION) or every dataset of a data dir.
 
     Writes, per dataset, ``oxe_qa.json`` and ``oxe_qa.parquet`` beside the data, or under
     ``out/NAME/VERSION/`` when ``out`` is given, and ``qa_summary.txt`` / ``qa_summary.png`` into
     ``out`` (default: the PATH given). Out: the run's summary: {"qa_version", "path", "out",
-    "summary_text", "summary_plot", "seconds", "datasets": [{"dataset", "path", "qa_json",
-    "qa_parquet", "fingerprint", "num_episodes", "num_steps", "flagged", "idle_steps"}],
-    "total": {"num_episodes", "num_steps", "flagged", "idle_steps"}}. workers > 1: the shards
-    are checked on that many processes of this machine (the same output)."""
+    "summary_text", "summary_plot", "seconds", "runner", "datasets": [{"dataset", "path",
+    "qa_json", "qa_parquet", "fingerprint", "declared", "reused", "num_episodes", "num_steps",
+    "flagged", "idle_steps"}], "total": {"num_episodes", "num_steps", "flagged", "idle_steps"}}.
+
+    A dataset whose stored records (``qa_store``) were checked with the same fingerprint,
+    QA_VERSION, thresholds and checks is not read again ("reused"). runner None: this process
+    (workers > 1: the shards on that many processes forked from it); else the Beam pipeline
+    (``qa_pipeline``) on that runner with Beam's ``pipeline_args``. The same bytes either way."""
     start = time.monotonic()
-    plan, summary_dir = _plan(path_or_data_dir, out)
-    sources = [rlds.open_source(path) for path, _ in plan]
-    total = sum(s.num_episodes(split) for s in sources for split in s.splits)
-    results = []
-    with _progress(total, progress) as bar, _workers(workers) as pool:
-        for source, (path, target) in zip(sources, plan, strict=True):
-            results.append(scan_dataset(source, path, target, bar, pool))
-    mark_duplicates(results)
-    rows = []
-    for ds in results:
-        doc = qa_document(ds)
-        files.makedirs(ds.out_dir)
-        json_path, table_path = files.join(ds.out_dir, QA_FILE), files.join(ds.out_dir, QA_TABLE)
-        files.write_json_atomically(json_path, doc)
-        qa_report.write_table(
-            table_path, ds.name, [dataclasses.asdict(e) for e in ds.episodes], FLAGS
+    if workers > 1 and runner is not None:
+        raise OutputError(
+            f"--workers {workers} runs oxe qa on this machine's processes; it does not combine "
+            f"with --runner {runner} (give that runner its own worker options)"
         )
-        rows.append(
-            {
-                "dataset": ds.name,
-                "path": ds.path,
-                "qa_json": json_path,
-                "qa_parquet": table_path,
-                "fingerprint": ds.fingerprint,
-                "declared": doc["declared"],
-                **doc["summary"],
-            }
-        )
+    targets, summary_dir = _plan(path_or_data_dir, out)
+    plans = [steps.plan_dataset(i, path, target) for i, (path, target) in enumerate(targets)]
+    total = sum(p.num_episodes for p in plans)
+    already = sum(p.num_episodes for p in plans if p.stored)
+    with _progress(total, already, progress) as bar:
+        if runner is None:
+            docs = _run_here(plans, bar, workers)
+        else:
+            docs = qa_pipeline.run_pipeline(plans, runner, list(pipeline_args), bar)
+    rows = [_row(p, doc) for p, doc in zip(plans, docs, strict=True)]
     summary = {
         "qa_version": QA_VERSION,
         "path": path_or_data_dir,
         "out": summary_dir,
+        "runner": runner or f"this process ({workers} worker{'s' if workers > 1 else ''})",
         "datasets": rows,
         "total": qa_report.total(rows, FLAGS),
     }
