@@ -12,6 +12,7 @@ os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 BENCHES = [
     "bench_startup",
     "bench_stats",
+    "bench_qa",
     "bench_convert",
     "bench_export",
     "bench_stream",
