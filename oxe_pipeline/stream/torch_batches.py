@@ -8,6 +8,7 @@ nothing else in the project imports these modules.
 
 from __future__ import annotations
 
+import weakref
 from typing import Any
 
 import numpy as np
@@ -41,25 +42,63 @@ def _is_image(key: str, value: np.ndarray) -> bool:
     return name.startswith("image_") and value.ndim >= 3 and value.shape[-1] == 3
 
 
-def shared_batch(template: dict[str, np.ndarray]) -> tuple[torch.Tensor, list, dict]:
-    """Arrays shaped as ``template`` (a batch from ``batches.allocate_batch``), zeroed, in one
-    block of shared memory -> (the block, a uint8 tensor; its spec [(key, dtype, shape,
-    offset)]; the batch with numeric arrays as numpy views of the block, object arrays as they
-    are)."""
+def _layout(template: dict[str, np.ndarray]) -> tuple[list, int]:
+    """The numeric arrays of a batch laid out in one block: (spec [(key, dtype, shape,
+    offset)], bytes)."""
     spec, offset = [], 0
     for key, value in template.items():
         if value.dtype == object:
             continue
         spec.append((key, value.dtype.str, value.shape, offset))
         offset += -(-value.nbytes // ALIGN) * ALIGN
-    block = torch.zeros(max(offset, 1), dtype=torch.uint8).share_memory_()
-    views = dict(template)
-    views.update(_views(block, spec))
-    return block, spec, views
+    return spec, max(offset, 1)
 
 
-def _views(block: torch.Tensor, spec: list) -> dict[str, np.ndarray]:
-    raw = block.numpy()
+def _new_block(size: int) -> torch.Tensor:
+    # a new shared storage, as DataLoader's own collate makes one in a worker (a tensor moved
+    # to shared memory with share_memory_() keeps its first allocation in the worker); a new
+    # shared file reads as zeros
+    return torch.empty(0, dtype=torch.uint8).set_(torch.UntypedStorage._new_shared(size))
+
+
+class BlockPool:
+    """A DataLoader worker's shared blocks, one per batch in flight, reused once the training
+    process has let go of every tensor of a block's batch (fresh shared memory costs a page
+    fault per 4 KiB, about a third of the decoding). ``keep``: free blocks kept at most."""
+
+    def __init__(self, keep: int = 8):
+        self.blocks: dict[int, torch.Tensor] = {}  # id -> block, in use or free
+        self.free: list[int] = []
+        self.keep = keep
+        self.made = 0  # blocks allocated so far
+
+    def release(self, ids: list[int]) -> None:
+        """The training process no longer holds the blocks ``ids``."""
+        self.free.extend(i for i in ids if i in self.blocks)
+        while len(self.free) > self.keep:
+            self.blocks.pop(self.free.pop(0))
+
+    def take(self, template: dict[str, np.ndarray]) -> tuple[int, torch.Tensor, list, dict]:
+        """A zeroed block for a batch shaped as ``template`` (from ``batches.allocate_batch``)
+        -> (its id, the block, a uint8 tensor; its spec; the batch with numeric arrays as numpy
+        views of the block, object arrays as they are)."""
+        spec, size = _layout(template)
+        reuse = [i for i in self.free if self.blocks[i].numel() == size]
+        if reuse:
+            block_id = reuse[0]
+            self.free.remove(block_id)
+            self.blocks[block_id].numpy()[:] = 0
+        else:
+            block_id, self.made = self.made, self.made + 1
+            self.blocks[block_id] = _new_block(size)
+        block = self.blocks[block_id]
+        views = dict(template)
+        views.update(_views(block, spec))
+        return block_id, block, spec, views
+
+
+def _views(block: torch.Tensor | np.ndarray, spec: list) -> dict[str, np.ndarray]:
+    raw = block.numpy() if isinstance(block, torch.Tensor) else block
     out = {}
     for key, dtype, shape, offset in spec:
         dt = np.dtype(dtype)
@@ -75,9 +114,13 @@ def pack(batch: dict[str, np.ndarray], block: torch.Tensor, spec: list, **extra)
     return {"block": block, "spec": spec, "objects": objects, **extra}
 
 
-def unpack(item: dict) -> dict[str, np.ndarray]:
-    """A worker's item (``pack``) -> the numpy batch, its arrays views of the shared block."""
-    batch = _views(item["block"], item["spec"])
+def unpack(item: dict, on_release=None) -> dict[str, np.ndarray]:
+    """A worker's item (``pack``) -> the numpy batch, its arrays views of the shared block;
+    ``on_release()`` is called once nothing made from them (tensors included) is left."""
+    raw = item["block"].numpy()  # every view, and every tensor made of one, holds this array
+    if on_release is not None:
+        weakref.finalize(raw, on_release)
+    batch = _views(raw, item["spec"])
     for key, values in item["objects"].items():
         arr = np.empty(len(values), object)
         arr[:] = values

@@ -21,6 +21,8 @@ DDP: each rank decodes only its rows of every global batch (``rank``/``world_siz
 
 from __future__ import annotations
 
+import collections
+import functools
 import multiprocessing
 import queue
 import threading
@@ -127,15 +129,17 @@ class TorchStream(IterableDataset):
         feeds, stop = self.feed
         s, m = self.settings, self.manifest
         names = [d["name"] for d in m["datasets"]]
+        pool = torch_batches.BlockPool()
         while (item := _get(feeds[info.id], stop)) is not None:
-            k, rows = item
+            k, rows, released = item
+            pool.release(released)
             template = allocate_batch(
                 s, len(rows), m["action_dim"], m["proprio_dim"], s.action_horizon
             )
-            block, spec, batch = torch_batches.shared_batch(template)
+            block_id, block, spec, batch = pool.take(template)
             for b, (frame, draws) in enumerate(rows):
                 materialize(frame, draws, b, batch, s, names)
-            yield torch_batches.pack(batch, block, spec, k=k)
+            yield torch_batches.pack(batch, block, spec, k=k, block_id=block_id)
 
     def state_dict(self) -> dict[str, Any]:
         """The stream's state as of the last batch this dataset yielded in the training process
@@ -160,6 +164,10 @@ def fresh_state(ds: TorchStream) -> dict[str, Any]:
     """The state of a stream that has handed out nothing (resumes as a fresh start)."""
     s = ds.settings
     return {"role": ds.role, "samples": 0, "seed": s.seed, "batch_size": s.batch_size}
+
+
+def _as_is(item):
+    return item  # a worker's item is already its batch: nothing to convert
 
 
 def _get(feed, stop):
@@ -271,7 +279,7 @@ class _FedRun:
         n = loader.num_workers
         ctx = multiprocessing.get_context(loader.multiprocessing_context)
         self.stop = ctx.Event()
-        self.feeds = [ctx.Queue(maxsize=loader.prefetch_factor) for _ in range(n)]
+        self.feeds = [ctx.Queue(maxsize=1) for _ in range(n)]  # the next batch of each worker
         ds.feed = (self.feeds, self.stop)
         try:  # the workers start here, before the plan holds any memory
             self.it = iter(
@@ -282,6 +290,7 @@ class _FedRun:
                     prefetch_factor=loader.prefetch_factor,
                     pin_memory=loader.pin_memory,
                     multiprocessing_context=ctx,
+                    collate_fn=_as_is,
                 )
             )
         finally:
@@ -296,13 +305,21 @@ class _FedRun:
             raise
         self.error: BaseException | None = None
         self.k = 0  # the next batch due
+        # per worker, the blocks whose batches this process has let go of (appended by their
+        # finalizers, atomically; sent to the worker with its next batch to decode)
+        self.released: list[collections.deque] = [collections.deque() for _ in range(n)]
         self.thread = threading.Thread(target=self._feed, daemon=True, name="oxe-torch-feed")
         self.thread.start()
 
     def _feed(self) -> None:
-        k = 0
+        k, n = 0, len(self.feeds)
         try:
-            while _put(self.feeds[k % len(self.feeds)], (k, self.plan.draw()), self.stop):
+            while True:
+                rows = self.plan.draw()
+                released = self.released[k % n]
+                done = [released.popleft() for _ in range(len(released))]
+                if not _put(self.feeds[k % n], (k, rows, done), self.stop):
+                    return
                 k += 1
         except BaseException as exc:  # the workers stop; next() raises it
             self.error = exc
@@ -317,9 +334,11 @@ class _FedRun:
             raise err from None
         if item["k"] != self.k:
             raise OxeError(f"torch stream: batch {item['k']} came where batch {self.k} was due")
+        released = self.released[self.k % len(self.feeds)]
         self.k += 1
         kept = self.plan.consumed()
-        batch = torch_batches.unpack(item)
+        # the worker may reuse the block once every tensor of this batch is gone
+        batch = torch_batches.unpack(item, functools.partial(released.append, item["block_id"]))
         if self.ds.layout == "octo":
             batch = octo_layout.to_octo(batch, kept, self.ds.settings)
         return torch_batches.to_torch(batch, self.ds.channels_first)
