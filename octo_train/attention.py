@@ -1,5 +1,6 @@
 """Attention for the Octo model (report section "Architecture"): the block-wise rules as a mask,
-the query blocks that may skip keys, the attention kernel per backend and the transformer block.
+the query blocks that may skip keys, the attention kernel per platform (``fused``: the
+accelerator's, forced on the CPU by tests) and the transformer block.
 
 Token kinds: TASK (language, late-fusion goals), OBS (observation patches), READOUT."""
 
@@ -12,6 +13,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from octo_train import precision
 
 TASK, OBS, READOUT = 0, 1, 2
 
@@ -56,26 +59,32 @@ def attention_chunks(layout: list[tuple[str, int, int, int]]) -> tuple[tuple[int
     return tuple(chunks)
 
 
-def _attention_core(q, k, v, mask):
-    """Softmax attention q [B, T, h, d], k/v [B, S, h, d], mask [B, 1, T, S] -> [B, T, h, d]:
-    ``jax.nn.dot_product_attention`` (fused kernels on GPU/TPU); on CPU explicit einsums, which
-    XLA's CPU backend runs 1.5x faster than its generic path (benchmarks/bench_train)."""
-    if jax.default_backend() != "cpu":
+def _attention_core(q, k, v, mask, fused: bool):
+    """Softmax attention q [B, T, h, d], k/v [B, S, h, d], mask [B, 1, T, S] -> [B, T, h, d].
+    fused: the accelerator path, ``jax.nn.dot_product_attention`` (its default implementation:
+    XLA's, which XLA compiles for the device; cuDNN's flash kernel would be
+    ``implementation="cudnn"``, GPU only); else (the CPU path) explicit einsums, which XLA's CPU
+    backend runs 1.5x faster than its generic path (benchmarks/bench_train)."""
+    if fused:
         return jax.nn.dot_product_attention(q, k, v, mask=mask)
     scores = jnp.einsum("bqhd,bkhd->bhqk", q, k) / np.sqrt(q.shape[-1]).astype(q.dtype)
     scores = jnp.where(mask, scores, jnp.finfo(scores.dtype).min)
     return jnp.einsum("bhqk,bkhd->bqhd", jax.nn.softmax(scores, axis=-1), v)
 
 
-def blockwise_attention(query, key, value, bias=None, mask=None, chunks=None, **kwargs):
+def blockwise_attention(
+    query, key, value, bias=None, mask=None, chunks=None, fused: bool | None = None, **kwargs
+):
     """Flax's attention function contract (q, k, v [B, N, heads, head_dim]; mask [B, 1, N, N])
     computed per query chunk over only the keys it may see (``attention_chunks``); attention
-    dropout, when asked for, goes through Flax's own implementation over the full matrix."""
+    dropout, when asked for, goes through Flax's own implementation over the full matrix.
+    fused: take the accelerator's kernel (``_attention_core``); None: by the backend."""
     if kwargs.get("dropout_rate", 0.0) > 0.0 and not kwargs.get("deterministic", True):
         return nn.dot_product_attention(query, key, value, bias, mask, **kwargs)
+    fused = precision.on_accelerator(None) if fused is None else fused
     chunks = chunks or ((0, query.shape[1], key.shape[1]),)
     outs = [
-        _attention_core(query[:, a:b], key[:, :e], value[:, :e], mask[..., a:b, :e])
+        _attention_core(query[:, a:b], key[:, :e], value[:, :e], mask[..., a:b, :e], fused)
         for a, b, e in chunks
     ]
     return outs[0] if len(outs) == 1 else jnp.concatenate(outs, axis=1)
@@ -92,6 +101,7 @@ class Block(nn.Module):
     dtype: Any = jnp.float32
     chunks: tuple[tuple[int, int, int], ...] | None = None  # attention_chunks of the layout
     dot_general: Any = None  # the projections' matmul (``precision``), None: Flax's own
+    fused: bool | None = None  # the accelerator's attention kernel; None: by the backend
 
     @nn.compact
     def __call__(self, x, mask, train: bool):
@@ -101,7 +111,9 @@ class Block(nn.Module):
             dropout_rate=self.dropout,
             deterministic=not train,
             dtype=self.dtype,
-            attention_fn=functools.partial(blockwise_attention, chunks=self.chunks),
+            attention_fn=functools.partial(
+                blockwise_attention, chunks=self.chunks, fused=self.fused
+            ),
             qkv_dot_general=self.dot_general,
             out_dot_general=self.dot_general,
         )(y, y, mask=mask)

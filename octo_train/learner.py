@@ -101,7 +101,8 @@ class Learner:
     {"loss", "grad_norm", "lr"}) (params and opt_state donated); ``eval_step(params, inputs,
     actions, mask, rng)`` -> the diffusion loss; ``forward(params, inputs, noisy, k)`` -> noise
     [B, W, H*A]; ``sample(params, inputs, rng)`` -> normalized action chunks [B, W, H*A].
-    Actions and masks are [B, W, H, A]."""
+    Actions and masks are [B, W, H, A]. platform: whose code paths the model takes (None: JAX's
+    backend; "gpu" runs the accelerator's on the CPU, as tests do), see ``Octo``."""
 
     def __init__(
         self,
@@ -112,12 +113,13 @@ class Learner:
         mesh=None,
         shard_params: bool = False,
         accumulate: int = 1,
+        platform: str | None = None,
     ):
         import jax
 
         configure_jax()
         self.model_cfg, self.spec, self.train_cfg = model_cfg, spec, train_cfg
-        self.model = Octo(model_cfg, spec)
+        self.model = Octo(model_cfg, spec, platform)
         self.schedule = diffusion.cosine_schedule(model_cfg.diffusion_steps)
         self.tx = make_optimizer(train_cfg)
         self.base_rng = jax.random.PRNGKey(train_cfg.seed)

@@ -17,9 +17,10 @@
 Every token group has its own learned position embedding. Images come in as uint8 (scaled to
 [-1, 1] here, on the accelerator) or as floats already in [-1, 1]. Attention (``attention.py``)
 runs per query block over only the keys the rules let it see, through
-``jax.nn.dot_product_attention`` (fused kernels where the backend has them; explicit einsums on
-CPU). The conv stem is ``stem.py``; what the matmuls multiply in (float32, or bfloat16 with
-float32 accumulation) is ``precision.py``.
+``jax.nn.dot_product_attention`` on GPU/TPU and explicit einsums on the CPU. The conv stem is
+``stem.py``; what the matmuls multiply in (float32, or bfloat16 with float32 accumulation) is
+``precision.py``. Both choices follow the ``platform`` field (default: JAX's backend), which
+tests set to "gpu" to run the accelerator paths on the CPU (tests/test_accelerator_paths.py).
 """
 
 from __future__ import annotations
@@ -129,15 +130,18 @@ def _sincos_init(grid: tuple[int, int], window: int | None = None):
 
 class Octo(nn.Module):
     """The whole policy. ``__call__(batch, noisy_actions, steps)`` predicts the diffusion noise;
-    ``embed(batch)`` gives the readout embeddings [B, W, D]."""
+    ``embed(batch)`` gives the readout embeddings [B, W, D]. platform: whose code paths to take
+    ("cpu", "gpu", "tpu"; None: JAX's default backend), see ``precision.on_accelerator``."""
 
     cfg: ModelConfig
     spec: ModelSpec
+    platform: str | None = None
 
     def setup(self):
         cfg, spec = self.cfg, self.spec
         d = cfg.width
-        dtype, dot = precision.resolve(cfg.compute_dtype)
+        dtype, dot = precision.resolve(cfg.compute_dtype, self.platform)
+        fused = precision.on_accelerator(self.platform)  # the accelerator's attention kernel
         self.early = cfg.goal_fusion == "early"
         self.layout = token_layout(spec, cfg)
         self.mask_rules = structural_mask(self.layout)  # the block rules, built once per trace
@@ -161,6 +165,7 @@ class Octo(nn.Module):
                 dtype,
                 chunks,
                 dot,
+                fused,
                 name=f"transformer_block_{i}",
             )
             for i in range(cfg.layers)

@@ -70,10 +70,17 @@ def mixed_dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_ele
     return out.reshape(lhs.shape[: lhs.ndim - n] + rhs.shape[n:])
 
 
-def resolve(compute_dtype: str) -> tuple[object, object | None]:
-    """A config's ``compute_dtype`` ("auto", "float32", "bfloat16") on this backend -> (the Flax
-    compute dtype, the dot_general to give the matmul layers, None for Flax's own)."""
-    cpu = jax.default_backend() == "cpu"
+def on_accelerator(platform: str | None) -> bool:
+    """Whether the GPU/TPU code paths apply: ``platform`` ("cpu", "gpu", "tpu"; None: JAX's
+    default backend) is not the CPU. Tests pass "gpu" to run those paths on the CPU."""
+    return (platform or jax.default_backend()) != "cpu"
+
+
+def resolve(compute_dtype: str, platform: str | None = None) -> tuple[object, object | None]:
+    """A config's ``compute_dtype`` ("auto", "float32", "bfloat16") on ``platform`` (None: this
+    backend; see ``on_accelerator``) -> (the Flax compute dtype, the dot_general to give the
+    matmul layers, None for Flax's own)."""
+    cpu = not on_accelerator(platform)
     if compute_dtype == "auto":
         compute_dtype = "float32" if cpu else "bfloat16"
     if compute_dtype == "float32":
