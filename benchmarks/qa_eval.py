@@ -55,6 +55,7 @@ class Case:
     flags: dict[tuple[str, int], set[str]] = dataclasses.field(default_factory=dict)
     findings: list[dict] = dataclasses.field(default_factory=list)
     wired: bool = True
+    near_added: int = 0
 
 
 def scaled_spec(name: str, side: int) -> dict[str, dict[str, Any]]:
@@ -91,11 +92,11 @@ def _generate(name, raw, episodes, seed, side, plan=None, level=None):
     if plan is None:
         return samples.generate_dataset(name, raw, episodes=episodes, seed=seed, **kwargs), {}, []
     std = registry.get(name)
-    stuck = level if defects.survives("frozen_proprio", std) else None
+    stuck = None if defects.action_from_state(std) else level  # it would move the actions
+    roles = ROLES.get(name, ("primary",))
     path, truth = defects.generate_with_defects(
-        name, raw, plan, roles=ROLES.get(name, ("primary",)), seed=seed, stuck=stuck,
-        episodes=episodes, **kwargs,
-    )  # fmt: skip
+        name, raw, plan, roles=roles, seed=seed, stuck=stuck, episodes=episodes, **kwargs
+    )
     dataset_truth = files.read_json(files.join(path, defects.DATASET_TRUTH_FILE)) if stuck else []
     return path, truth, dataset_truth
 
@@ -143,6 +144,7 @@ def _fallback(case: Case, doc: dict) -> None:
     stats = files.read_json(files.join(case.path, "dataset_statistics.json"))
     out = qa_episode.dataset_pass(name, encoding, records, [a for _, a in pairs], stats, declared)
     case.findings = out["dataset_findings"]
+    doc_flags = {(e["split"], e["index"]): set(e["flags"]) for e in doc["episodes"]}
     seen: dict[bytes, list] = {}
     for r in sorted(records, key=lambda r: (r.split, r.index)):
         slot = (r.split, r.index)
@@ -151,6 +153,7 @@ def _fallback(case: Case, doc: dict) -> None:
             o.key != r.key and qa_episode.near_duplicates(o.signature, r.signature) for o in earlier
         ):
             case.flags[slot].add("near_duplicate")
+            case.near_added += "near_duplicate" not in doc_flags.get(slot, set())
         for key in r.near_keys:
             seen.setdefault(key, []).append(r)
     case.wired = False
@@ -259,8 +262,10 @@ def table(result: dict[str, Any], cases: list[Case], seconds: float) -> str:
         "| dataset flag | level | planted | found | false findings |",
         "|---|---|---|---|---|",
     ]
-    for (flag, level), (want, hit, false) in sorted(result["dataset"].items()):
-        lines.append(f"| {flag} | {level} | {want} | {hit} | {false} |")
+    for flag in qa_episode.DATASET_FLAGS:
+        for level in ("clean", *defects.LEVELS):
+            want, hit, false = result["dataset"].get((flag, level), [0, 0, 0])
+            lines.append(f"| {flag} | {level} | {want} | {hit} | {false} |")
     lines += ["", "| flag | clean episodes flagged | false-positive rate |", "|---|---|---|"]
     for flag in qa.FLAGS:
         have, total = result["clean"].get(flag, [0, 0])
@@ -270,8 +275,19 @@ def table(result: dict[str, Any], cases: list[Case], seconds: float) -> str:
         "A flag on every episode of a dataset: " + (", ".join(result["everywhere"]) or "none"),
     ]
     if not all(c.wired for c in cases):
-        lines += ["", "(dataset findings and near duplicates: computed by `qa_episode` the way "
-                      "qa.py is to compute them; this qa.py does not yet)"]  # fmt: skip
+        near = sum(c.near_added for c in cases)
+        lines += [
+            "",
+            "The dataset findings were computed by `qa_episode.dataset_pass` with the dataset's "
+            "statistics and declared design, as qa.py is to call it (this qa.py does not write "
+            "them into oxe_qa.json yet); "
+            + (
+                f"{near} near duplicates were marked the same way (by bucket key and "
+                "`near_duplicates`), which this qa.py did not mark."
+                if near
+                else "the near duplicates are qa.run_qa's own."
+            ),
+        ]
     return "\n".join(lines) + "\n"
 
 

@@ -167,12 +167,12 @@ def test_camera_findings_blank_and_frozen_runs():
 @given(_actions(min_t=1), st.floats(1e-4, 1.0))
 def test_a_camera_sees_motion_from_a_millimetre_a_step(action, scale):
     motion, grippers, _ = checks.action_dims("eef_delta", 7)
-    still = checks.idle_mask(action, motion, grippers, norm=checks.FROZEN_MOTION_NORM)
+    still = checks.idle_mask(action, motion, grippers, norm=checks.STILL_MOTION_NORM)
     idle = checks.idle_mask(action, motion, grippers)
     assert still.dtype == bool and (still | ~idle).all()  # idle steps are still ones too
     a = np.zeros((len(action), 7))
-    a[:, 0] = scale * checks.FROZEN_MOTION_NORM
-    assert checks.idle_mask(a, motion, grippers, norm=checks.FROZEN_MOTION_NORM).all() == (
+    a[:, 0] = scale * checks.STILL_MOTION_NORM
+    assert checks.idle_mask(a, motion, grippers, norm=checks.STILL_MOTION_NORM).all() == (
         scale < 1.0
     )
 

@@ -34,10 +34,11 @@ THUMB_SIZE = (32, 32)
 BLANK_STD = 2.0  # a frame whose thumbnail's std (0-255 levels) is below this is blank
 FRAME_STRIDE = 4  # frames decoded for the blank check and the duplicate hash: every 4th + last
 FROZEN_MIN_FRAMES = 3  # a frozen run: this many byte-identical consecutive frames while moving
-# "moving" for a camera: a motion norm of at least a millimetre (or a milliradian) a step, ten
-# times the no-op bound; a rendered view (a simulator's) does not change for less (a pixel of a
-# 64-pixel view of the generated table is 16 mm), a held arm's encoder tremble included
-FROZEN_MOTION_NORM = 1e-3
+# still: a motion norm below a millimetre (or a milliradian) a step, ten times the no-op bound.
+# A camera does not show it (a rendered view does not change for less: a pixel of a 64-pixel
+# view of the generated table is 16 mm; a held arm's encoder tremble included), so frozen
+# frames need more; and a change into or out of a still step is a stop or a start, no jump
+STILL_MOTION_NORM = 1e-3
 # duplicate: actions rounded to this many decimals; sampled frames downscaled to HASH_SIZE
 # (h, w, RGB) and quantized to HASH_LEVELS levels per channel
 ACTION_DECIMALS = 4
@@ -55,8 +56,8 @@ CLIP_MIN_DISTINCT = 16
 CLIP_MIN_EPISODES = 2
 # action_jump: a step's change of a motion dim |a[t] - a[t-1]| beyond JUMP_K times the dim's
 # typical largest change, the median over episodes of each episode's largest change (at least
-# JUMP_RANGE_FLOOR of the dim's 1-99% range), between two steps that move and lie within the outlier
-# bounds (a start, a stop or an outlier explains a large change). Every episode's largest change
+# JUMP_RANGE_FLOOR of the dim's 1-99% range), between two steps that are not still and lie within
+# the outlier bounds (a start, a stop or an outlier explains a large change). Every episode's largest change
 # is its strongest ordinary manoeuvre (a start, the grasp); over 2000 generated episodes the
 # largest is 2.9 times the median (yaw), 2.5 for translation.
 JUMP_K = 4.0
@@ -110,7 +111,7 @@ def thresholds() -> dict[str, Any]:
         "blank_std": BLANK_STD,
         "frame_stride": FRAME_STRIDE,
         "frozen_min_frames": FROZEN_MIN_FRAMES,
-        "frozen_motion_norm": FROZEN_MOTION_NORM,
+        "still_motion_norm": STILL_MOTION_NORM,
         "action_decimals": ACTION_DECIMALS,
         "hash_size": list(HASH_SIZE),
         "hash_levels": HASH_LEVELS,
@@ -170,7 +171,7 @@ def idle_mask(
 ) -> np.ndarray:
     """OpenVLA's no-op test per step. In: action [T, A] (any real dtype), the motion and gripper
     dims of ``action_dims``. Out: bool [T], True where the motion part's norm is below ``norm``
-    (IDLE_MOTION_NORM; FROZEN_MOTION_NORM for what a camera shows) and every gripper dim equals
+    (IDLE_MOTION_NORM; STILL_MOTION_NORM: what a camera shows, what stops) and every gripper dim equals
     the previous step's (step 0: the norm only). ``absolute``: the motion is the change of the
     motion dims from the previous step (step 0 never idle)."""
     a = as_matrix(action)

@@ -63,6 +63,10 @@ class _Pass:
         self.idle = [
             checks.idle_mask(a.action, self.motion, self.grippers, absolute) for a in arrays
         ]
+        still = checks.STILL_MOTION_NORM
+        self.still = [
+            checks.idle_mask(a.action, self.motion, self.grippers, absolute, still) for a in arrays
+        ]
         self.proprios = _proprios(arrays)
         self.findings: list[dict[str, Any]] = []
 
@@ -178,8 +182,8 @@ class _Pass:
         """action_jump: a step's change far beyond the dim's typical largest change."""
         dims = [d for d in self.motion if d not in constant_action]
         changes = [
-            series.action_changes(a.action, idle, lo, hi)
-            for a, idle in zip(self.arrays, self.idle, strict=True)
+            series.action_changes(a.action, still, lo, hi)
+            for a, still in zip(self.arrays, self.still, strict=True)
         ]
         scale = series.change_scale(changes, self.actions, dims)
         for record, c in zip(self.episodes, changes, strict=True):

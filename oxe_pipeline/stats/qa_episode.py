@@ -228,7 +228,7 @@ def check_episode(
     key = hashlib.blake2b(checks.action_digest(action), digest_size=16)
     record = EpisodeQA(split, index, len(action), flags, ranges, b"")
     _episode_reasons(record, name, texts)
-    still = checks.idle_mask(action, motion, grippers, absolute, checks.FROZEN_MOTION_NORM)
+    still = checks.idle_mask(action, motion, grippers, absolute, checks.STILL_MOTION_NORM)
     thumbs = _cameras(record, name, steps, meta, still, key)
     record.key = key.digest()
     if len(action):

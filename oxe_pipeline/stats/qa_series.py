@@ -104,18 +104,19 @@ def clipped_runs(values: np.ndarray, limits: Mapping[tuple[int, str], float]) ->
 
 
 def action_changes(
-    action: np.ndarray, idle: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    action: np.ndarray, still: np.ndarray, lo: np.ndarray, hi: np.ndarray
 ) -> np.ndarray:
-    """In: one episode's actions [T, A], ``idle_mask`` bool [T], the ``outlier_bounds`` (lo, hi)
-    [A]. Out: float64 [T-1, A], |a[t] - a[t-1]| at row t-1, NaN where step t or t-1 is idle
-    (a stop or a start) or outside the bounds in that dim (an outlier, flagged as such)."""
+    """In: one episode's actions [T, A], its still steps bool [T] (``idle_mask`` with
+    STILL_MOTION_NORM), the ``outlier_bounds`` (lo, hi) [A]. Out: float64 [T-1, A],
+    |a[t] - a[t-1]| at row t-1, NaN where step t or t-1 is still (a stop or a start) or
+    outside the bounds in that dim (an outlier, flagged as such)."""
     a = checks.as_matrix(action)
     if len(a) < 2:
         return np.zeros((0, a.shape[1]))
     with np.errstate(over="ignore", invalid="ignore"):
         change = np.abs(np.diff(a, axis=0))
     inside = (a >= lo) & (a <= hi)
-    moving = ~np.asarray(idle, bool)
+    moving = ~np.asarray(still, bool)
     keep = inside[1:] & inside[:-1] & (moving[1:] & moving[:-1])[:, None]
     return np.where(keep & np.isfinite(change), change, np.nan)
 

@@ -128,8 +128,13 @@ def action_from_state(std: Standardizer) -> bool:
 
 def survives(kind: str, std: Standardizer | None) -> bool:
     """Whether a defect of ``kind`` planted for a dataset of standardizer ``std`` reaches its
-    standardized data as planted."""
-    return std is None or kind not in STATE_KINDS or not action_from_state(std)
+    standardized data as planted (a placeholder instruction does not where the standardizer
+    blanks the language, nor a state kind where it computes the actions from the state)."""
+    if std is None:
+        return True
+    if kind == "placeholder_instruction":
+        return std.language is not None
+    return kind not in STATE_KINDS or not action_from_state(std)
 
 
 @dataclasses.dataclass(frozen=True)
