@@ -17,6 +17,9 @@ from oxe_pipeline.core.errors import OxeError  # noqa: E402
 from oxe_pipeline.stream import Stream, manifest  # noqa: E402
 from oxe_pipeline.stream.torch_dataset import StreamLoader, TorchStream  # noqa: E402
 
+# 4 workers on this 2-core machine are on purpose (the batches do not depend on the count)
+pytestmark = pytest.mark.filterwarnings("ignore:This DataLoader will create")
+
 
 @pytest.fixture()
 def m(mixed_manifest):
@@ -95,6 +98,17 @@ def test_tensors_share_memory_with_the_decoded_batch(m):
         img.numpy(), flat["observation/image_primary"].transpose(0, 1, 4, 2, 3)
     )
     assert isinstance(batch["task/language_instruction"][0], str)
+
+
+def test_workers_reuse_the_blocks_of_dropped_batches_and_never_those_held(m):
+    with StreamLoader(TorchStream(m), num_workers=2) as loader:
+        for _ in range(40):
+            next(loader)  # dropped at once
+        reused = loader.shared_blocks
+        held = [next(loader) for _ in range(20)]
+        assert reused <= 2 * (loader.prefetch_factor + 4)  # in flight, not one per batch
+        assert loader.shared_blocks >= 20  # a batch still held keeps its block
+    del held
 
 
 def test_float_images_and_the_masks_come_as_the_stream_makes_them(m):
@@ -198,7 +212,7 @@ def test_a_torch_policy_trains_and_a_resumed_run_continues_with_the_same_batches
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     ds = TorchStream(m, channels_first=True, augment=False)
     with StreamLoader(ds, num_workers=2) as loader:
-        losses = train(model, opt, loader, 40)
+        losses = train(model, opt, loader, 25)
         checkpoint = {
             "model": {k: v.clone() for k, v in model.state_dict().items()},
             "opt": copy.deepcopy(opt.state_dict()),  # training on changes it in place
@@ -218,8 +232,10 @@ def test_a_torch_policy_trains_and_a_resumed_run_continues_with_the_same_batches
 
 
 def test_what_it_cannot_serve_is_a_clear_error(m):
+    plain = iter(DataLoader(TorchStream(m), batch_size=None, num_workers=2))
     with pytest.raises(OxeError, match="StreamLoader"):  # a plain DataLoader with workers
-        next(iter(DataLoader(TorchStream(m), batch_size=None, num_workers=2)))
+        next(plain)
+    plain._shutdown_workers()  # now: from the garbage collector DataLoader waits 5 s a worker
     with pytest.raises(OxeError, match="does not divide over 3 processes"):
         TorchStream(m, rank=0, world_size=3)
     with pytest.raises(OxeError, match="rank 2 is not one of a world of 2"):

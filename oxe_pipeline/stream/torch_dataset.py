@@ -139,7 +139,7 @@ class TorchStream(IterableDataset):
             block_id, block, spec, batch = pool.take(template)
             for b, (frame, draws) in enumerate(rows):
                 materialize(frame, draws, b, batch, s, names)
-            yield torch_batches.pack(batch, block, spec, k=k, block_id=block_id)
+            yield torch_batches.pack(batch, block, spec, k=k, block_id=block_id, made=pool.made)
 
     def state_dict(self) -> dict[str, Any]:
         """The stream's state as of the last batch this dataset yielded in the training process
@@ -230,6 +230,12 @@ class StreamLoader:
     def __next__(self) -> dict[str, Any]:
         return iter(self)._run.next()
 
+    @property
+    def shared_blocks(self) -> int:
+        """Shared-memory blocks the workers have allocated in this iteration (one per batch
+        in flight or held by the trainer; the rest are reused)."""
+        return sum(self._run.blocks_made) if isinstance(self._run, _FedRun) else 0
+
     def state_dict(self) -> dict[str, Any]:
         """The stream's state as of the last batch handed out (JSON)."""
         return self._run.state() if self._run is not None else self.dataset.state_dict()
@@ -251,6 +257,12 @@ class StreamLoader:
 
     def __exit__(self, *exc):
         self.close()
+
+    def __del__(self):
+        try:
+            self.close()  # the feed thread and the workers outlive a loader nobody closed
+        except Exception:  # the interpreter may be shutting down
+            pass
 
 
 class _InProcessRun:
@@ -308,6 +320,7 @@ class _FedRun:
         # per worker, the blocks whose batches this process has let go of (appended by their
         # finalizers, atomically; sent to the worker with its next batch to decode)
         self.released: list[collections.deque] = [collections.deque() for _ in range(n)]
+        self.blocks_made = [0] * n  # shared blocks each worker has allocated so far
         self.thread = threading.Thread(target=self._feed, daemon=True, name="oxe-torch-feed")
         self.thread.start()
 
@@ -335,6 +348,7 @@ class _FedRun:
         if item["k"] != self.k:
             raise OxeError(f"torch stream: batch {item['k']} came where batch {self.k} was due")
         released = self.released[self.k % len(self.feeds)]
+        self.blocks_made[self.k % len(self.feeds)] = item["made"]
         self.k += 1
         kept = self.plan.consumed()
         # the worker may reuse the block once every tensor of this batch is gone
