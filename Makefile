@@ -6,6 +6,7 @@ UV     := $(VENV)/bin/uv
 STAMP  := $(VENV)/.installed
 LEROBOT_STAMP := $(VENV)/lerobot/.installed
 DEMO_OUT ?= demo_out
+TORCH  ?= torch==2.13.0
 # Keep TensorFlow quiet and off any GPU; JAX trains on whatever is there.
 export TF_CPP_MIN_LOG_LEVEL ?= 2
 export PYTHONUNBUFFERED := 1
@@ -18,6 +19,9 @@ $(STAMP): requirements.lock pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check uv
 	$(UV) pip install --python $(PY) --quiet --compile-bytecode -r requirements.lock
+	# PyTorch (the [torch] extra, for the stream's DataLoader) with pip, not uv: pip takes the
+	# CPU build that lies on this machine's disk, uv would download a CUDA build of several GB
+	$(PY) -m pip install --quiet --disable-pip-version-check $(TORCH)
 	$(UV) pip install --python $(PY) --quiet --no-deps -e .
 	$(UV) pip install --python $(PY) --quiet --compile-bytecode 'av==15.1.0'  # the [lerobot] extra
 	touch $(STAMP)
