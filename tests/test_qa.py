@@ -338,6 +338,23 @@ def test_a_gripper_the_standardizer_does_not_record_is_declared_not_static(tmp_p
     assert doc["summary"]["flagged"]["static_gripper"] == 0, doc["summary"]
 
 
+@pytest.mark.parametrize(
+    "name, declared",
+    [
+        ("language_table", {"no_gripper", "no_wrist_camera"}),
+        ("roboturk", {"no_proprio", "no_wrist_camera"}),
+        ("taco_play", set()),
+        ("not_a_registered_standardizer", set()),
+    ],
+)
+def test_declared_design_reads_the_record_and_the_registrys_standardizer(name, declared):
+    std = registry.entries().get(name)
+    conversion = {"standardizer": name}
+    if std is not None:  # what convert records of it
+        conversion.update(cameras={"wrist": std.cameras.wrist}, language=std.language)
+    assert set(qa_episode.declared_design(conversion)) - {"no_language"} == declared
+
+
 def test_a_blank_instruction_in_a_dataset_with_language_is_still_flagged(planted):
     path, truth, _ = planted
     doc = qa.load_qa(path)

@@ -214,3 +214,16 @@ def test_placeholders_in_any_wrapping_of_quotes_trailing_dots_and_spaces(word, l
     text = "".join(left) + word.upper() + "".join(right)
     assert checks.is_placeholder(text)
     assert not checks.is_placeholder(f'"{word} the red block".')
+
+
+@SETTINGS
+@given(st.integers(0, 2**31 - 1), st.floats(0.0, 255.0))
+def test_small_thumbs_are_block_means_in_gray_levels(seed, level):
+    thumb = np.random.default_rng(seed).uniform(0.0, 255.0, checks.THUMB_SIZE).astype(np.float32)
+    small = checks.small_thumb(thumb)
+    assert small.shape == checks.NEAR_THUMB and small.dtype == np.uint8
+    h, w = checks.NEAR_THUMB
+    means = thumb.reshape(h, thumb.shape[0] // h, w, thumb.shape[1] // w).mean(axis=(1, 3))
+    assert np.abs(small.astype(np.float64) - means).max() <= 0.5 + 1e-4
+    flat = checks.small_thumb(np.full(checks.THUMB_SIZE, level, np.float32))
+    assert (flat == np.clip(np.rint(level), 0, 255)).all()

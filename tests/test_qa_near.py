@@ -109,3 +109,24 @@ def test_signatures_over_dtypes_ranges_and_frame_counts(action, frames, seed):
     assert not qa_near.close(sig, longer) and not qa_near.close(longer, sig)
     with pytest.raises(ValueError, match="not a near-duplicate signature"):
         qa_near.parse(sig[:-1])
+
+
+@SETTINGS
+@given(_action(), st.integers(0, 3), st.integers(8, 48), st.integers(0, 2**31 - 1))
+def test_check_episode_signs_any_valid_episode(action, cameras, side, seed):
+    """Any finite actions, with or without a camera of any size: a signature of the episode."""
+    rng = np.random.default_rng(seed)
+    t = len(action)
+    steps = {schema.ACTION_KEY: action, schema.LANGUAGE_KEY: [b"push it"] * t}
+    meta = {}
+    for role in ("primary", "wrist")[: min(cameras, 2)]:
+        frames = rng.integers(0, 256, (t, side, side + 3, 3), np.uint8)
+        steps[schema.observation_image_key(role)] = [image_codec.encode_jpeg(f) for f in frames]
+        meta[schema.image_flag_path(role)] = True
+    record, arrays = check_episode({"steps": steps, "episode_metadata": meta}, "ds", "val", 2, None)
+    steps_, width, _, _, frames_ = qa_near.parse(record.signature)
+    assert (steps_, width) == action.shape and len(frames_) == (
+        min(6, len(checks.sampled_steps(t))) if cameras else 0
+    )
+    assert near_duplicates(record.signature, record.signature)
+    assert arrays.action.dtype == np.float32 and arrays.action.shape == action.shape
