@@ -24,12 +24,18 @@ if ! ldconfig -p | grep -q libavcodec; then
 fi
 rm -rf "$VENV"
 "$PYTHON" -m venv "$VENV"
-PIP=("$VENV/bin/pip" install --quiet --disable-pip-version-check --no-compile)
-"${PIP[@]}" torch==2.14.1 torchvision==0.29.1
+# uv (the project venv's, beside this venv) installs the 5 GB of torch in under a minute where pip
+# takes several; it does not read pip.conf, so the machine's local wheel index (which holds
+# torch 2.14.1, torchvision 0.29.1 and their CUDA libraries) is named here when it exists.
+UV=${UV:-$(dirname "$VENV")/bin/uv}
+LOCAL=()
+[ -d /opt/pypi-more/simple ] && LOCAL=(--extra-index-url file:///opt/pypi-more/simple)
+PIP=("$UV" pip install --python "$VENV/bin/python" --quiet)
+"${PIP[@]}" "${LOCAL[@]}" torch==2.14.1 torchvision==0.29.1
 "${PIP[@]}" --no-deps lerobot==0.4.4 'accelerate>=1.10,<2' torchcodec==0.14.0
 "${PIP[@]}" 'datasets>=4,<5' 'huggingface-hub>=0.34.2,<0.36' 'av>=15,<16' 'jsonlines>=4,<5' \
   'draccus==0.10.0' 'einops>=0.8,<0.9' 'packaging>=24.2,<26' 'termcolor>=2.4,<4' \
   'opencv-python-headless>=4.9,<4.13' 'gymnasium>=1.1.1,<2' 'deepdiff>=7.0.1,<9' \
-  'numpy<2.3' 'setuptools<81' psutil pyyaml lerobot-doctor==0.2.0
+  'numpy<2.3' 'setuptools<81' psutil pyyaml safetensors lerobot-doctor==0.2.0
 "$VENV/bin/python" -c "from lerobot.datasets.lerobot_dataset import LeRobotDataset; import torchcodec.decoders"
 touch "$VENV/.installed"
