@@ -1,21 +1,29 @@
 """`oxe qa`: episode-level data quality of standardized datasets, as flags per episode.
 
 ``run_qa(PATH)`` reads every episode of a dataset (or of every dataset in a data dir) once, in
-shard order, runs the checks of ``qa_checks`` and writes, per dataset, ``oxe_qa.json`` and
-``oxe_qa.parquet`` beside the data (under ``OUT/NAME/VERSION/`` with ``out``), plus a run summary
-``qa_summary.txt`` / ``qa_summary.png``. The JSON is the contract other code reads::
+shard order, runs the checks of ``qa_episode`` / ``qa_checks`` and writes, per dataset,
+``oxe_qa.json`` and ``oxe_qa.parquet`` beside the data (under ``OUT/NAME/VERSION/`` with
+``out``), plus a run summary ``qa_summary.txt`` / ``qa_summary.png``. The JSON is the contract
+other code reads::
 
     {"qa_version": 1, "dataset": NAME, "fingerprint": FP, "declared": ["no_language", ...],
      "flag_codes": {flag: {"code": "QA001", "severity": "warning"}}, "thresholds": {...},
      "summary": {"num_episodes": N, "num_steps": S, "flagged": {flag: episodes}, "idle_steps": n},
      "episodes": [{"split": "train", "index": i, "num_steps": T, "flags": [...],
-                   "idle_steps": [[start, end], ...], "duplicate_of": null | "NAME/split/index"}]}
+                   "idle_steps": [[start, end], ...], "duplicate_of": null | "NAME/split/index",
+                   "reasons": [...]}]}
 
 ``index`` is the episode's position in its split in shard order (``rlds.iter_episodes``), NAME
 the folder name of DATA_DIR/NAME/VERSION, FP ``dataset_fingerprint(path)[0]``. Duplicates are
-found within and across the datasets of one run: the first occurrence in (NAME, split, index)
-order, splits by name, is kept and the later ones point at it. Images are decoded only for the
-sampled frames (``qa_checks.sampled_steps``) and runs of repeated frames.
+found within and across the datasets of one run by grouping (``qa_groups``): the first
+occurrence in (NAME, split, index) order, splits by name, is kept and the later ones point at
+it; near duplicates likewise, verified pairwise. Images are decoded only for the sampled frames
+(``qa_checks.sampled_steps``) and runs of repeated frames.
+
+The run's steps (``qa_steps``) run in this process (shards on forked workers with
+``workers``), or as an Apache Beam pipeline (``qa_pipeline``) on any runner with ``runner``:
+the same bytes either way. A dataset whose stored records (``qa_store``) were checked with the
+same fingerprint, QA_VERSION, thresholds and QA code is not read again.
 """
 
 from __future__ import annotations

@@ -55,11 +55,11 @@ def exact_entries(name: str, path: str, ds_id: int, records: Iterable[EpisodeQA]
 
 
 def near_entries(name: str, path: str, ds_id: int, records: Iterable[EpisodeQA]):
-    """(bucket key, (ref, ds_id, signature)) of each record's distinct near keys (none for
-    records without ``near_keys``)."""
+    """(bucket key, (ref, ds_id, signature, content key)) of each record's distinct near keys
+    (none for records without ``near_keys``)."""
     for r in records:
         for key in sorted(set(getattr(r, "near_keys", ()) or ())):
-            yield key, ((name, path, r.split, r.index), ds_id, r.signature)
+            yield key, ((name, path, r.split, r.index), ds_id, r.signature, r.key)
 
 
 def exact_marks(members: Iterable[tuple[Ref, int]]) -> list[tuple[int, Mark]]:
@@ -69,14 +69,20 @@ def exact_marks(members: Iterable[tuple[Ref, int]]) -> list[tuple[int, Mark]]:
     return [(ds_id, Mark(ref[2], ref[3], "duplicate", first)) for ref, ds_id in ordered[1:]]
 
 
-def near_marks(members: Iterable[tuple[Ref, int, bytes]], verify: Verify) -> list[tuple[int, Mark]]:
+def near_marks(
+    members: Iterable[tuple[Ref, int, bytes, bytes]], verify: Verify
+) -> list[tuple[int, Mark]]:
     """One bucket's episodes -> (ds_id, mark) of each that verifies against an earlier one of
-    the bucket (the earliest such: later buckets may offer an earlier one still)."""
+    the bucket (the earliest such: later buckets may offer an earlier one still). An episode
+    whose content key an earlier one of the bucket has is an exact duplicate (its copy shares
+    all its buckets): it is not verified, exact wins."""
     ordered = sorted(members)
     out = []
-    for j, (ref, ds_id, signature) in enumerate(ordered):
-        for earlier, _, other in ordered[:j]:
-            if earlier != ref and verify(other, signature):
+    for j, (ref, ds_id, signature, key) in enumerate(ordered):
+        if any(other_key == key for _, _, _, other_key in ordered[:j]):
+            continue
+        for earlier, _, other, _ in ordered[:j]:
+            if verify(other, signature):
                 out.append((ds_id, Mark(ref[2], ref[3], NEAR_FLAG, earlier)))
                 break
     return out
