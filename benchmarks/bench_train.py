@@ -1,9 +1,9 @@
 """Training speed: train-step samples/s of octo-tiny at batch 8 (primary 256, wrist 128, window
 2, chunk 4, random inputs) with early goal fusion, against late fusion and against bfloat16
 matmuls (float32 accumulation) measured in the same run, and next to Octo's own figure on this
-machine class; forward-only likewise. The variants run in a child process under the host
-allocator ``oxe train`` uses (``core.host_memory``), then float32 and bfloat16 again under the
-system malloc, with page faults per step. On a GPU, also octo-small at batch 64 and 256 in
+machine class under the same host allocator; forward-only likewise. The variants run in a child
+process under the host allocator ``oxe train`` uses (``core.host_memory``; the first line names
+it), then float32 and bfloat16 again under the system malloc, with page faults per step. On a GPU, also octo-small at batch 64 and 256 in
 bfloat16, with its model FLOPs utilization."""
 
 from __future__ import annotations
@@ -24,10 +24,15 @@ PEAK_FLOPS = {
     "bfloat16": {"H100": 989e12, "H200": 989e12, "A100": 312e12},
     "float32": {"H100": 494e12, "H200": 494e12, "A100": 156e12},
 }
-# Octo's own JAX model, octo-tiny, same configuration, measured side by side on this machine
-# class (issue 15): train 1.56-1.91 samples/s (4.2-5.1 s per step), forward 1.1-1.2 s per batch
-OCTO_TRAIN_SAMPLES_PER_S = (1.56, 1.91)
-OCTO_FORWARD_S = (1.1, 1.2)
+# Octo's own JAX model, octo-tiny, same configuration, on this machine class, by the host
+# allocator it ran under (a figure compares only with ours under the same one):
+# - glibc-hugetlb (glibc's transparent huge pages, what this bench runs under where tcmalloc is
+#   absent): train 2.21-2.36 samples/s, measured side by side with ours (issue 29);
+# - system malloc: train 1.56-1.91 samples/s (4.2-5.1 s per step), forward 1.1-1.2 s per batch,
+#   measured side by side with ours (issue 15).
+OCTO_TRAIN_SAMPLES_PER_S = {"glibc-hugetlb": (2.21, 2.36), "system": (1.56, 1.91)}
+OCTO_FORWARD_S = {"system": (1.1, 1.2)}
+OCTO_REFERENCE_ALLOCATOR = "glibc-hugetlb"  # Octo's figure for ours under any other allocator
 TARGET = 1.5
 
 
@@ -203,7 +208,8 @@ def run() -> list[str]:
 
 
 def _allocator_lines(early: dict, mixed: dict) -> list[str]:
-    """The same two CPU variants under the system malloc, measured next (a fresh process)."""
+    """The same two CPU variants under the system malloc, measured next (a fresh process), and
+    against Octo's figure under the system malloc."""
     if early["allocator"] == "system":
         return []
     sys_early, sys_mixed = measure_in_child([{}, {"compute_dtype": "bfloat16"}], "system", 5)
@@ -215,22 +221,31 @@ def _allocator_lines(early: dict, mixed: dict) -> list[str]:
             f"{fast['minor_faults_per_step']:.0f}): {early['allocator']} "
             f"{slow['step_s'] / fast['step_s']:.2f}x as fast (core.host_memory)"
         )
-    # Octo's figure was taken under the system malloc, which would slow or speed it alike
-    lines += _against_octo(sys_mixed, "bfloat16 matmuls under the system malloc (as Octo's figure)")
+    lines += _against_octo(sys_early, "float32 under the system malloc")
+    lines += _against_octo(sys_mixed, "bfloat16 matmuls under the system malloc")
     return lines
 
 
 def _against_octo(r: dict, what: str) -> list[str]:
-    """A CPU measurement against Octo's figures from the issue (the range: both ends)."""
-    lo, hi = OCTO_TRAIN_SAMPLES_PER_S
+    """A CPU measurement against Octo's figures under the same host allocator (the range: both
+    ends); ours under an allocator Octo was not measured with is set against Octo's figure under
+    ``OCTO_REFERENCE_ALLOCATOR``, and the line says the allocators differ."""
+    ours = r["allocator"]
+    kind = ours.split(" (")[0]  # "system (tcmalloc did not load)" is the system malloc
+    theirs = kind if kind in OCTO_TRAIN_SAMPLES_PER_S else OCTO_REFERENCE_ALLOCATOR
+    lo, hi = OCTO_TRAIN_SAMPLES_PER_S[theirs]
     ratio = (r["train_samples_per_s"] / hi, r["train_samples_per_s"] / lo)
-    fwd = r["forward_samples_per_s"] * np.array(OCTO_FORWARD_S) / 8
-    return [
+    same = f"both under {ours}" if kind == theirs else f"Octo's under {theirs}, ours under {ours}"
+    text = (
         f"  {what}, against Octo's octo-tiny on this machine class ({lo}-{hi} samples/s train, "
-        f"{OCTO_FORWARD_S[0]}-{OCTO_FORWARD_S[1]} s forward, float32; the issue's figures, not "
-        f"re-measured): train {ratio[0]:.2f}-{ratio[1]:.2f}x, forward {fwd[0]:.2f}-{fwd[1]:.2f}x "
-        f"(target {TARGET}x over the whole range: {'met' if ratio[0] >= TARGET else 'not met'})"
-    ]
+        f"float32, measured side by side; {same}): train {ratio[0]:.2f}-{ratio[1]:.2f}x"
+    )
+    if theirs in OCTO_FORWARD_S:
+        f_lo, f_hi = OCTO_FORWARD_S[theirs]
+        fwd = r["forward_samples_per_s"] * np.array((f_lo, f_hi)) / 8
+        text += f", forward {fwd[0]:.2f}-{fwd[1]:.2f}x (Octo {f_lo}-{f_hi} s a batch)"
+    met = "met" if ratio[0] >= TARGET else "not met"
+    return [f"{text} (target {TARGET}x over the whole range: {met})"]
 
 
 def _gpu_lines(platform: str) -> list[str]:
