@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from oxe_pipeline.core import schema
 from oxe_pipeline.core.errors import OxeError
 from oxe_pipeline.stats import qa_checks as checks
 from oxe_pipeline.stats import qa_series as series
@@ -42,11 +43,6 @@ def _proprios(arrays: Sequence[EpisodeArrays]) -> list[np.ndarray] | None:
     return ps
 
 
-def _flag(record: EpisodeQA, flag: str, text: str) -> None:
-    record.flags.add(flag)
-    record.reasons.append(text)
-
-
 class _Pass:
     """One dataset's pass: its name, action layout and arrays, and the records it flags."""
 
@@ -73,6 +69,12 @@ class _Pass:
     def field(self, field: str, dim: int) -> str:
         return dim_name(field, dim, self.encoding, self.width)
 
+    def flag(self, record: EpisodeQA, flag: str, ranges, field: str, text: str) -> None:
+        """Flag ``record`` with ``flag`` and its reason (steps ``ranges``, ``field``, ``text``)."""
+        where = episode_where(record.split, record.index, ranges)
+        record.flags.add(flag)
+        record.reasons.append(reason(flag, self.name, where, field, text))
+
     def outliers(self) -> tuple[np.ndarray, np.ndarray]:
         """outlier_action: steps outside the dataset's robust action range."""
         lo, hi = checks.outlier_bounds(self.actions, self.motion)
@@ -85,12 +87,7 @@ class _Pass:
                     f"{record.outlier_steps} step(s) outside [{lo[d]:.4g}, {hi[d]:.4g}], "
                     f"the first {a.action[t, d]:.4g}"
                 )
-                where = episode_where(record.split, record.index, [(t, t + 1)])
-                _flag(
-                    record,
-                    "outlier_action",
-                    reason("outlier_action", self.name, where, self.field("action", d), text),
-                )
+                self.flag(record, "outlier_action", [(t, t + 1)], self.field("action", d), text)
         return lo, hi
 
     def static_gripper(self) -> None:
@@ -107,13 +104,12 @@ class _Pass:
                 continue
             if reach is not None and len(a.action) <= reach:
                 continue
-            where = episode_where(record.split, record.index, [(0, len(a.action))])
             field = self.field("action", self.grippers[0])
             value = a.action[0, self.grippers[0]]
             text = f"the gripper command stays {value:.4g} throughout"
             if reach is not None:
                 text += f" (the dataset's episodes first change it by step {reach:.0f})"
-            _flag(record, "static_gripper", reason("static_gripper", self.name, where, field, text))
+            self.flag(record, "static_gripper", [(0, len(a.action))], field, text)
 
     def constant(self) -> tuple[list[int], list[int]]:
         """constant_dimension: per field, the dims that never vary (once per dataset). Out:
@@ -166,15 +162,10 @@ class _Pass:
             for record, v in zip(self.episodes, per_episode, strict=True):
                 for run in series.clipped_runs(v, limits):
                     count[id(record)] += run.end - run.start
-                    where = episode_where(record.split, record.index, [(run.start, run.end)])
-                    text = (
-                        f"{run.end - run.start} steps at the dataset's {run.side} {run.value:.6g}"
-                    )
-                    _flag(
-                        record,
-                        "clipped",
-                        reason("clipped", self.name, where, self.field(field, run.dim), text),
-                    )
+                    n = run.end - run.start
+                    text = f"{n} steps at the dataset's {run.side} {run.value:.6g}"
+                    at = [(run.start, run.end)]
+                    self.flag(record, "clipped", at, self.field(field, run.dim), text)
         for record in self.episodes:
             record.clipped_steps = count[id(record)]
 
@@ -190,13 +181,11 @@ class _Pass:
             found = series.jump_steps(c, scale)
             record.jump_steps = len({t for _, t in found})
             for d, t in found[:3]:
-                where = episode_where(record.split, record.index, [(t - 1, t + 1)])
-                text = f"changes by {c[t - 1, d]:.4g} in one step, {c[t - 1, d] / scale[d]:.1f} times the dataset's typical largest change {scale[d]:.4g}"
-                _flag(
-                    record,
-                    "action_jump",
-                    reason("action_jump", self.name, where, self.field("action", d), text),
+                text = (
+                    f"changes by {c[t - 1, d]:.4g} in one step, {c[t - 1, d] / scale[d]:.1f} "
+                    f"times the dataset's typical largest change {scale[d]:.4g}"
                 )
+                self.flag(record, "action_jump", [(t - 1, t + 1)], self.field("action", d), text)
 
     def frozen_proprio(self, constant_proprio: list[int]) -> None:
         """frozen_proprio: the proprio repeated exactly while the actions command motion."""
@@ -207,15 +196,9 @@ class _Pass:
             ranges = series.frozen_proprio_runs(p, idle, dims)
             record.frozen_proprio_steps = sum(e - s for s, e in ranges)
             if ranges:
-                where = episode_where(record.split, record.index, ranges)
-                text = (
-                    f"{ranges[0][1] - ranges[0][0]} steps the same while the actions move the robot"
-                )
-                _flag(
-                    record,
-                    "frozen_proprio",
-                    reason("frozen_proprio", self.name, where, "observation/proprio", text),
-                )
+                n = ranges[0][1] - ranges[0][0]
+                text = f"{n} steps the same while the actions move the robot"
+                self.flag(record, "frozen_proprio", ranges, schema.PROPRIO_KEY, text)
 
     def statistics(self, doc: Mapping[str, Any]) -> None:
         """statistics_mismatch: dataset_statistics.json against the data's own numbers."""
@@ -273,12 +256,13 @@ def dataset_pass(
 
     In: one record and one EpisodeArrays per episode, in the same order; ``statistics``: the
     dataset's dataset_statistics.json content (None: not compared); ``declared``: the design
-    its standardizer declares (``declared_design``, besides what ``check_episode`` was given
-    and left in the arrays: a declared gripper gets no static_gripper,
-    a declared gripper or proprio that never varies is no finding). Flags outlier_action,
-    static_gripper, clipped, action_jump and frozen_proprio on the records in place (with their reasons and step counts). Out: {"dataset_findings": [{flag,
-    code, severity, field, dims, reason, ...}]} (constant_dimension, statistics_mismatch), for
-    the QA document. OxeError when the episodes' action widths differ."""
+    its standardizer declares (``declared_design``; what ``check_episode`` was given is in
+    the arrays too): a declared gripper gets no static_gripper, a declared gripper or proprio
+    that never varies is no finding. Flags outlier_action, static_gripper, clipped,
+    action_jump and frozen_proprio on the records in place, with their reasons and step
+    counts. Out: {"dataset_findings": [{flag, code, severity, field, dims, reason, ...}]}
+    (constant_dimension, statistics_mismatch), for the QA document. OxeError when the
+    episodes' action widths differ."""
     if not arrays:
         return {FINDINGS_KEY: []}
     run = _Pass(name, encoding, episodes, arrays, declared)
