@@ -34,6 +34,7 @@ def test_precision_at_every_level_and_recall_at_the_easy_and_middle_ones(evaluat
     planted = {f for (f, level), row in result["per"].items() if row[0] and level == "easy"}
     assert planted == set(qa.FLAGS) - {"near_duplicate"}  # easy copies are exact duplicates
     assert result["per"][("near_duplicate", "middle")][0] > 0
+    assert sum(c.near_added for c in cases) == 0  # qa.run_qa's grouping found every one
 
 
 def test_clean_data_and_declared_design(evaluation):
