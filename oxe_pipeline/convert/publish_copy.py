@@ -13,9 +13,8 @@ from typing import Any
 from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import OutputError
 
-REQUIRED = ("dataset_info.json", "features.json", "dataset_statistics.json", "oxe_conversion.json")
-CONVERSION_FILE = "oxe_conversion.json"
-RECORD_INDEX = "record_index.json"
+CONVERSION_FILE, RECORD_INDEX = schema.CONVERSION_FILE, schema.RECORD_INDEX_FILE
+REQUIRED = ("dataset_info.json", "features.json", "dataset_statistics.json", CONVERSION_FILE)
 
 
 def check_copy(path: str) -> list[str]:
