@@ -19,9 +19,7 @@ $(STAMP): requirements.lock pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check uv
 	$(UV) pip install --python $(PY) --quiet --compile-bytecode -r requirements.lock
-	# PyTorch (the [torch] extra, for the stream's DataLoader) with pip, not uv: pip takes the
-	# CPU build that lies on this machine's disk, uv would download a CUDA build of several GB
-	$(PY) -m pip install --quiet --disable-pip-version-check $(TORCH)
+	$(PY) -m pip install --quiet --disable-pip-version-check $(TORCH)  # the [torch] extra, by pip: the CPU build on disk (uv would fetch a CUDA one)
 	$(UV) pip install --python $(PY) --quiet --no-deps -e .
 	$(UV) pip install --python $(PY) --quiet --compile-bytecode 'av==15.1.0'  # the [lerobot] extra
 	touch $(STAMP)
