@@ -1,20 +1,15 @@
-"""Reading and writing RLDS datasets in TFDS layout, episode by episode, as numpy.
+"""Reading RLDS datasets in TFDS layout, episode by episode, as numpy; the writing side is
+``rlds_write`` (its names are importable from here too).
 
 A *raw episode* here is ``{"steps": {path: array[T, ...]}, "episode_metadata": {path: value}}``
 with flat ``/``-joined paths (``"observation/image_0"``). Encoded images stay encoded (``bytes``
 objects in an object array) so nothing is decoded unless a transform asks for it.
-
-The writer puts examples in shards in the order given (no hashing), names them the TFDS way
-(``{name}-{split}.tfrecord-{i:05d}-of-{n:05d}``) and writes ``dataset_info.json`` /
-``features.json`` through TFDS itself, so plain ``tfds.builder_from_directory`` reads the result.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-import shutil
-import tempfile
 from collections.abc import Iterator
 from typing import Any
 
@@ -23,8 +18,38 @@ import numpy as np
 from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import SourceError
 from oxe_pipeline.io import example_proto, tfrecord
+from oxe_pipeline.io.rlds_write import (
+    TFRECORD,
+    EpisodeSerializer,
+    flatten,
+    serialize_episode,
+    shard_filename,
+    write_dataset_metadata,
+    write_records_atomically,
+    write_shard,
+)
 
-TFRECORD = "tfrecord"
+__all__ = [  # what callers import from here (the writing side defined in rlds_write)
+    "METADATA_FILES",
+    "TFRECORD",
+    "EpisodeParser",
+    "EpisodeSerializer",
+    "FeatureSpec",
+    "ShardRef",
+    "SourceDataset",
+    "is_published",
+    "iter_episodes",
+    "open_source",
+    "read_conversion",
+    "read_record_index",
+    "read_records",
+    "serialize_episode",
+    "shard_filename",
+    "shard_records",
+    "write_dataset_metadata",
+    "write_records_atomically",
+    "write_shard",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,17 +218,6 @@ def read_records(
     return tfrecord.read_records(path, start, stop, skip_corrupt=skip_corrupt)
 
 
-def _flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
-    out = {}
-    for key, value in tree.items():
-        path = f"{prefix}/{key}" if prefix else key
-        if isinstance(value, dict):
-            out.update(_flatten(value, path))
-        else:
-            out[path] = value
-    return out
-
-
 class EpisodeParser:
     """Turns serialized RLDS episodes into flat numpy dicts without decoding images.
 
@@ -243,10 +257,10 @@ class EpisodeParser:
     def _parse_tfds(self, record: bytes) -> dict[str, dict[str, Any]]:
         parser, decoders = self._tfds_parser()
         parsed = parser.parse_example(record)
-        steps = _flatten(parsed.pop("steps", {}))
+        steps = flatten(parsed.pop("steps", {}))
         for path, feat in decoders.items():
             steps[path] = np.stack([feat.decode_example_np(v) for v in steps[path]])
-        metadata = _flatten(parsed)
+        metadata = flatten(parsed)
         return {"steps": steps, "episode_metadata": metadata}
 
     def _tfds_parser(self):
@@ -274,133 +288,6 @@ def _flatten_features(feature, prefix: str = "") -> dict[str, Any]:
             out.update(_flatten_features(sub, f"{prefix}/{key}" if prefix else key))
         return out
     return {prefix: feature}
-
-
-# ----------------------------------------------------------------------------------- writing
-
-
-def serialize_episode(features, example: dict[str, Any]) -> bytes:
-    """A nested episode dict -> tf.train.Example bytes, deterministically, through TFDS (the
-    reference ``EpisodeSerializer`` equals byte for byte).
-
-    TFDS's ``serialize_example`` leaves the order of the Example's feature map to protobuf,
-    which differs between processes; sorting the keys (``deterministic=True``) makes the same
-    episode the same bytes in every run, so a resumed conversion equals an uninterrupted one."""
-    encoded = features.encode_example(example)
-    proto = features._example_serializer.get_tf_example(encoded)  # no public getter
-    return proto.SerializeToString(deterministic=True)
-
-
-class EpisodeSerializer:
-    """``serialize_episode`` for one FeaturesDict, written straight to the wire: the same bytes
-    without TFDS's per-step encoding. Picklable without the features when ``make_features``
-    (a picklable callable) can rebuild them for an example the direct writer does not take."""
-
-    def __init__(self, features, make_features=None):
-        self._features = features
-        self._make_features = make_features
-        self._plan = example_proto.write_plan(features)
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(self.__dict__)
-        if self._make_features is not None:
-            state["_features"] = None
-        return state
-
-    def serialize(self, example: dict[str, Any]) -> bytes:
-        if self._plan is not None:
-            try:
-                return example_proto.write_fields(self._plan, _flatten(example))
-            except example_proto.ProtoError:
-                pass  # TFDS encodes it (an unencoded image), or says what does not fit
-        if self._features is None:
-            self._features = self._make_features()
-        return serialize_episode(self._features, example)
-
-
-def shard_filename(name: str, split: str, index: int, num_shards: int) -> str:
-    """TFDS default shard name, e.g. ``bridge_dataset-train.tfrecord-00000-of-00002``."""
-    return f"{name}-{split}.{TFRECORD}-{index:05d}-of-{num_shards:05d}"
-
-
-def write_records_atomically(path: str, records) -> int:
-    """Write serialized records to ``path`` via a temporary file and a rename.
-
-    In: a path and an iterable of bytes. Out: the file size in bytes. A crash leaves at most a
-    ``*.tmp-*`` file, never a partial file under the final name.
-    """
-    return tfrecord.write_records_atomically(path, records)
-
-
-def write_shard(path: str, records) -> tfrecord.ShardFile:
-    """Write one output shard all-or-nothing; out: its size, sha256 and record offsets."""
-    return tfrecord.write_shard(path, records)
-
-
-def write_dataset_metadata(directory: str, **metadata) -> None:
-    """Write dataset_info.json and features.json for shards already in ``directory`` (a local
-    folder, or a URL: written locally by TFDS, then uploaded as whole objects).
-
-    metadata: name, version, features, split_shards (split -> [(num_examples, num_bytes) per
-    shard, in shard order]), description, and optionally citation, homepage.
-    """
-    if not files.is_url(directory):
-        _write_info(directory, **metadata)
-        return
-    local = tempfile.mkdtemp(prefix="oxe-metadata-")
-    try:
-        _write_info(local, **metadata)
-        for name in sorted(os.listdir(local)):
-            files.copy(os.path.join(local, name), files.join(directory, name))
-    finally:
-        shutil.rmtree(local, ignore_errors=True)
-
-
-def _write_info(
-    directory: str,
-    *,
-    name: str,
-    version: str,
-    features,
-    split_shards: dict[str, list[tuple[int, int]]],
-    description: str,
-    citation: str = "",
-    homepage: str | None = None,
-) -> None:
-    """TFDS writes the metadata files of a dataset into a local ``directory``."""
-    import tensorflow_datasets as tfds
-    from tensorflow_datasets.core import naming
-
-    identity = tfds.core.DatasetIdentity(
-        name=name,
-        version=tfds.core.Version(version),
-        data_dir=directory,
-        module_name="oxe_pipeline",
-        release_notes={version: "Standardized by oxe-pipeline."},
-    )
-    info = tfds.core.DatasetInfo(
-        builder=identity,
-        description=description,
-        features=features,
-        citation=citation,
-        homepage=homepage,
-    )
-    split_infos = []
-    for split, shards in split_shards.items():
-        template = naming.ShardedFileTemplate(
-            data_dir=directory, dataset_name=name, split=split, filetype_suffix=TFRECORD
-        )
-        split_infos.append(
-            tfds.core.SplitInfo(
-                name=split,
-                shard_lengths=[int(n) for n, _ in shards],
-                num_bytes=int(sum(b for _, b in shards)),
-                filename_template=template,
-            )
-        )
-    info.set_splits(tfds.core.SplitDict(split_infos))
-    info.set_file_format(TFRECORD)
-    info.write_to_directory(directory)
 
 
 def is_published(path: str) -> bool:
