@@ -170,8 +170,8 @@ def run() -> list[str]:
     lines.append(
         f"  DataLoader / numpy stream: {statistics.median(speed):.2f}x samples/s (per round "
         f"{min(speed):.2f}-{max(speed):.2f}x; target >= 0.9x); samples per CPU-second "
-        f"{statistics.median(cpu):.2f}x (per round {min(cpu):.2f}-{max(cpu):.2f}x: what a "
-        f"machine with no other load would see when both are CPU-bound)"
+        f"{statistics.median(cpu):.2f}x (per round {min(cpu):.2f}-{max(cpu):.2f}x: the workers "
+        f"cost more CPU, and use it outside the training process's GIL)"
     )
     for label, ref in (("torch imported in both", base), ("numpy stream without torch", plain)):
         pss = _median(ours, "peak_pss_mb") / _median(ref, "peak_pss_mb")

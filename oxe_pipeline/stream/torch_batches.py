@@ -62,11 +62,14 @@ def _new_block(size: int) -> torch.Tensor:
 
 
 class BlockPool:
-    """A DataLoader worker's shared blocks, one per batch in flight, reused once the training
-    process has let go of every tensor of a block's batch (fresh shared memory costs a page
-    fault per 4 KiB, about a third of the decoding). ``keep``: free blocks kept at most."""
+    """A DataLoader worker's shared blocks for batches shaped as ``template`` (a batch from
+    ``batches.allocate_batch``), one per batch in flight, reused once the training process has
+    let go of every tensor of a block's batch (fresh shared memory costs a page fault per
+    4 KiB, about a third of the decoding). ``keep``: free blocks kept at most."""
 
-    def __init__(self, keep: int = 8):
+    def __init__(self, template: dict[str, np.ndarray], keep: int = 8):
+        self.spec, self.size = _layout(template)
+        self.text = {k: len(v) for k, v in template.items() if v.dtype == object}
         self.blocks: dict[int, torch.Tensor] = {}  # id -> block, in use or free
         self.free: list[int] = []
         self.keep = keep
@@ -78,23 +81,19 @@ class BlockPool:
         while len(self.free) > self.keep:
             self.blocks.pop(self.free.pop(0))
 
-    def take(self, template: dict[str, np.ndarray]) -> tuple[int, torch.Tensor, list, dict]:
-        """A zeroed block for a batch shaped as ``template`` (from ``batches.allocate_batch``)
-        -> (its id, the block, a uint8 tensor; its spec; the batch with numeric arrays as numpy
-        views of the block, object arrays as they are)."""
-        spec, size = _layout(template)
-        reuse = [i for i in self.free if self.blocks[i].numel() == size]
-        if reuse:
-            block_id = reuse[0]
-            self.free.remove(block_id)
+    def take(self) -> tuple[int, torch.Tensor, dict]:
+        """A zeroed block -> (its id, the block, a uint8 tensor; a batch shaped as the
+        template: numeric arrays numpy views of the block, new object arrays for the text)."""
+        if self.free:
+            block_id = self.free.pop()
             self.blocks[block_id].numpy()[:] = 0
         else:
             block_id, self.made = self.made, self.made + 1
-            self.blocks[block_id] = _new_block(size)
+            self.blocks[block_id] = _new_block(self.size)
         block = self.blocks[block_id]
-        views = dict(template)
-        views.update(_views(block, spec))
-        return block_id, block, spec, views
+        batch = _views(block, self.spec)
+        batch.update({k: np.empty(n, object) for k, n in self.text.items()})
+        return block_id, block, batch
 
 
 def _views(block: torch.Tensor | np.ndarray, spec: list) -> dict[str, np.ndarray]:

@@ -126,20 +126,23 @@ class TorchStream(IterableDataset):
                 "fed by the training process, so build the loader with StreamLoader(dataset, "
                 "num_workers=N) (a plain DataLoader takes it with num_workers=0 only)"
             )
-        feeds, stop = self.feed
+        feeds, stop_flag = self.feed
         s, m = self.settings, self.manifest
         names = [d["name"] for d in m["datasets"]]
-        pool = torch_batches.BlockPool()
-        while (item := _get(feeds[info.id], stop)) is not None:
+        start, stop = self.rows
+        template = allocate_batch(
+            s, stop - start, m["action_dim"], m["proprio_dim"], s.action_horizon
+        )
+        pool = torch_batches.BlockPool(template)
+        while (item := _get(feeds[info.id], stop_flag)) is not None:
             k, rows, released = item
             pool.release(released)
-            template = allocate_batch(
-                s, len(rows), m["action_dim"], m["proprio_dim"], s.action_horizon
-            )
-            block_id, block, spec, batch = pool.take(template)
+            block_id, block, batch = pool.take()
             for b, (frame, draws) in enumerate(rows):
                 materialize(frame, draws, b, batch, s, names)
-            yield torch_batches.pack(batch, block, spec, k=k, block_id=block_id, made=pool.made)
+            yield torch_batches.pack(
+                batch, block, pool.spec, k=k, block_id=block_id, made=pool.made
+            )
 
     def state_dict(self) -> dict[str, Any]:
         """The stream's state as of the last batch this dataset yielded in the training process
