@@ -16,7 +16,8 @@ that reuses, the DirectRunner's cost, and Octo's 25-dataset soup on 64 workers o
   figures are medians. Then once: a rerun that reuses every dataset, and the DirectRunner.
 - on paper: the soup's steps (the catalog's transitions) at the measured cost per step, plus
   the decode of a wrist frame for the datasets whose standardizer maps a wrist camera, over 64
-  workers, ideal and at the measured 2-worker efficiency.
+  workers each at the measured rate (and at the measured 2-worker efficiency when this shared
+  machine's own 2-vs-1 shows it has two cores to give).
 """
 
 from __future__ import annotations
@@ -163,10 +164,10 @@ def _wrist_decode_seconds(data_dir: str, n: int = 200) -> float:
     return (time.perf_counter() - t0) / n
 
 
-def soup_on_paper(per_step: float, wrist_frame: float, share: float, efficiency: float):
-    """Octo's oxe_magic_soup checked on WORKERS_ON_PAPER workers: (datasets, steps, hours
-    ideal, hours at ``efficiency``). In: seconds per step (a primary camera), per wrist frame
-    decoded, the share of steps whose frames are decoded, the parallel efficiency."""
+def soup_on_paper(per_step: float, wrist_frame: float, share: float) -> tuple[int, int, float]:
+    """Octo's oxe_magic_soup checked on WORKERS_ON_PAPER workers at the measured rate: (datasets,
+    steps, hours). In: seconds per step (a primary camera), per wrist frame decoded, the share
+    of steps whose frames are decoded."""
     from mixtures import load_mixture
     from oxe_pipeline.io import catalog
     from standardizers import registry
@@ -181,8 +182,7 @@ def soup_on_paper(per_step: float, wrist_frame: float, share: float, efficiency:
             wrist = False
         total_steps += steps
         seconds += steps * (per_step + (share * wrist_frame if wrist else 0.0))
-    ideal = seconds / WORKERS_ON_PAPER / 3600
-    return len(names), total_steps, ideal, ideal / max(efficiency, 1e-9)
+    return len(names), total_steps, seconds / WORKERS_ON_PAPER / 3600
 
 
 def run() -> list[str]:
@@ -224,14 +224,18 @@ def run() -> list[str]:
         f"--runner DirectRunner (in-process Beam): {direct:.2f} s"
     )
     per_step = med["qa1"] / steps
-    n, soup_steps, ideal, real = soup_on_paper(
-        per_step, _wrist_decode_seconds(data_dir), decoded / steps, scaling / 2
+    n, soup_steps, hours = soup_on_paper(per_step, _wrist_decode_seconds(data_dir), decoded / steps)
+    scaled = (
+        f"{hours / (scaling / 2):.2f} h at the 2-worker efficiency measured here ({scaling / 2:.0%})"
+        if machine >= 1.6
+        else f"how it scales is not measured here (this shared machine's own 2-vs-1: {machine:.2f}x)"
     )
     out.append(
-        f"  on paper: Octo's oxe_magic_soup ({n} datasets, {soup_steps / 1e6:.1f}M steps) on "
-        f"{WORKERS_ON_PAPER} workers at {per_step * 1e3:.2f} ms a step (+ a wrist frame where "
-        f"mapped): {ideal:.2f} h ideal, {real:.2f} h at the measured 2-worker efficiency "
-        f"({scaling / 2:.0%}); reading from a bucket and the shuffles not counted"
+        f"  on paper: Octo's oxe_magic_soup ({n} datasets, {soup_steps / 1e6:.1f}M steps, the "
+        f"catalog's transitions) on {WORKERS_ON_PAPER} workers at {per_step * 1e3:.2f} ms a step "
+        f"(+ a 128x128 wrist frame decoded where the standardizer maps one): {hours:.2f} h if "
+        f"each worker keeps the rate measured here; {scaled}; reading from a bucket, the "
+        "launcher's planning and the shuffles not counted"
     )
     out.append(
         "  rounds (s): "
