@@ -3,6 +3,7 @@ workers and ranks, tensors without copies, an exact resume, a torch policy that 
 
 import copy
 import json
+import os
 import subprocess
 import sys
 
@@ -17,6 +18,7 @@ from oxe_pipeline.core.errors import OxeError  # noqa: E402
 from oxe_pipeline.stream import Stream, manifest  # noqa: E402
 from oxe_pipeline.stream.torch_dataset import StreamLoader, TorchStream  # noqa: E402
 
+DDP_WORKER = os.path.join(os.path.dirname(__file__), "torch_ddp_worker.py")
 # 4 workers on this 2-core machine are on purpose (the batches do not depend on the count)
 pytestmark = pytest.mark.filterwarnings("ignore:This DataLoader will create")
 
@@ -81,6 +83,26 @@ def test_each_rank_gets_its_rows_of_the_global_batch(m):
                 assert halves[0] + halves[1] == list(value), key
             else:
                 np.testing.assert_array_equal(torch.cat(halves).numpy(), value, err_msg=key)
+
+
+def test_ranks_of_a_torch_distributed_run_read_their_rows_from_it(m, mixed_manifest, tmp_path):
+    from storage_servers import free_port
+    from test_parallel import together
+
+    port = str(free_port())
+    cmds = [
+        [sys.executable, DDP_WORKER, mixed_manifest, str(r), "2", port, str(tmp_path / f"{r}.npz")]
+        for r in (0, 1)
+    ]
+    for code, _, stderr in together(cmds, dict(os.environ), timeout=300):
+        assert code == 0, stderr[-3000:]
+    parts = [np.load(tmp_path / f"{r}.npz", allow_pickle=False) for r in (0, 1)]
+    for k, batch in enumerate(numpy_batches(m, 3)):
+        for key, value in batch.items():
+            got = np.concatenate([p[f"{k}|{key}"] for p in parts])
+            np.testing.assert_array_equal(
+                got, value.astype(str) if value.dtype == object else value
+            )
 
 
 def test_tensors_share_memory_with_the_decoded_batch(m):
