@@ -33,7 +33,7 @@ from oxe_pipeline.convert.progress import StagingProgress
 from oxe_pipeline.convert.units import WorkUnit, load_marker, plan_units
 from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import OutputError, SpecError
-from oxe_pipeline.io import rlds
+from oxe_pipeline.io import lerobot_source, rlds
 from standardizers.spec import Standardizer
 
 
@@ -69,7 +69,7 @@ def convert(
     if not options.episode_filter and std.keep_episode_if:
         std = dataclasses.replace(std, keep_episode_if=None)
     t0 = time.time()
-    source = _open_validated_source(std, source_path)
+    source = _open_validated_source(std, source_path, data_dir)
     where = staging.paths(data_dir, std.name, source.version)
     _check_existing_output(where["final"], std.name, options.overwrite)
     with staging.OutputLock(where["lock"]):
@@ -113,8 +113,14 @@ def convert(
     )
 
 
-def _open_validated_source(std: Standardizer, source_path: str) -> rlds.SourceDataset:
-    """Open the source and check ``std`` against its features (SpecError names where)."""
+def _open_validated_source(
+    std: Standardizer, source_path: str, data_dir: str
+) -> rlds.SourceDataset:
+    """Open the source (a LeRobot dataset is laid out as RLDS under ``data_dir`` first) and
+    check ``std`` against its features (SpecError names where)."""
+    lerobot_root = lerobot_source.resolve(source_path)
+    if lerobot_root is not None:
+        source_path = lerobot_source.prepare(lerobot_root, data_dir, std.version)
     source = rlds.open_source(source_path)
     try:
         std.validate_source(source.step_specs(), source.episode_specs())
