@@ -8,7 +8,7 @@ object: a missing bucket or object, missing credentials or a denied permission i
 
 Writes are all-or-nothing everywhere: locally through a temporary file and a rename, on an object
 store by uploading a finished local file as one object (an object appears only when its upload
-completes). Object stores have no rename of a folder: see ``convert/staging.py`` for how a
+completes). The local side of what takes more than a line is ``local_files.py``. Object stores have no rename of a folder: see ``convert/staging.py`` for how a
 dataset is published there (a commit marker written last).
 
 Object stores are reached as configured by the usual environment: Google's application
@@ -26,10 +26,10 @@ import posixpath
 import shutil
 import tempfile
 import time
-import uuid
 from collections.abc import Callable, Iterator
 from typing import IO, Any
 
+from oxe_pipeline.core import local_files
 from oxe_pipeline.core.block_reader import BlockReader
 from oxe_pipeline.core.errors import StorageError
 
@@ -206,13 +206,7 @@ def entries(path: str) -> dict[str, tuple[int, int | str]]:
     """Name -> (size, change token) of the files directly in a folder or prefix, in one listing
     (one request on an object store; see ``change_token``)."""
     if not is_url(path):
-        out = {}
-        with os.scandir(path) as it:
-            for e in it:
-                if e.is_file():
-                    st = e.stat()
-                    out[e.name] = (st.st_size, st.st_mtime_ns)
-        return out
+        return local_files.entries(path)
     fs, p = _filesystem(path)
     fs.invalidate_cache(p)
     listing = _retrying("list", path, lambda: fs.ls(p, detail=True))
@@ -227,13 +221,7 @@ def walk_datasets(path: str, marker: str) -> list[str]:
     """Folders at or below ``path`` (not hidden ones) that hold a file named ``marker``, sorted;
     the search does not descend into a folder it returns."""
     if not is_url(path):
-        found = []
-        for root, dirs, names in os.walk(path):
-            dirs[:] = sorted(d for d in dirs if not d.startswith("."))
-            if marker in names:
-                found.append(root)
-                dirs[:] = []
-        return found
+        return local_files.walk_datasets(path, marker)
     fs, p = _filesystem(path)
     scheme = path.split("://", 1)[0]
     hits = _retrying("list", path, lambda: fs.glob(posixpath.join(p.rstrip("/"), "**", marker)))
@@ -256,8 +244,7 @@ def open_read(path: str) -> IO[bytes]:
 def read_bytes(path: str) -> bytes:
     """The whole content of a file or object."""
     if not is_url(path):
-        with open(path, "rb") as f:
-            return f.read()
+        return local_files.read_bytes(path)
     fs, p = _filesystem(path)
     return _retrying("read", path, lambda: fs.cat_file(p))
 
@@ -265,9 +252,7 @@ def read_bytes(path: str) -> bytes:
 def read_range(path: str, start: int, length: int) -> bytes:
     """``length`` bytes from ``start``: one ranged request on an object store."""
     if not is_url(path):
-        with open(path, "rb") as f:
-            f.seek(start)
-            return f.read(length)
+        return local_files.read_range(path, start, length)
     fs, p = _filesystem(path)
     return _retrying("read", path, lambda: fs.cat_file(p, start=start, end=start + length))
 
@@ -294,17 +279,8 @@ def local_copies(paths: list[str]) -> Iterator[list[str]]:
     if not any(is_url(p) for p in paths):
         yield list(paths)
         return
-    tmp = tempfile.mkdtemp(prefix="oxe-remote-")
-    try:
-        out = []
-        for p in paths:
-            local = os.path.join(tmp, basename(p))
-            with open(local, "wb") as f:
-                f.write(read_bytes(p))
-            out.append(local)
+    with local_files.downloaded([(basename(p), p) for p in paths], read_bytes) as out:
         yield out
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
 # -------------------------------------------------------------------------------- writing
@@ -335,23 +311,17 @@ def atomic_output(path: str, *, durable: bool = True) -> Iterator[IO[bytes]]:
     (``durable``) and renamed over ``path`` when the block ends without an error; for a URL a
     local temporary file uploaded as one object at the end. On any error (a full disk, a kill)
     nothing appears under ``path``. Resuming code removes leftover ``*.tmp-*`` files."""
-    remote = is_url(path)
-    if remote:
-        fd, tmp = tempfile.mkstemp(prefix="oxe-upload-")
-        os.close(fd)
-    else:
-        tmp = f"{path}.tmp-{uuid.uuid4().hex[:8]}"
+    if not is_url(path):
+        with local_files.atomic_output(path, durable=durable) as f:
+            yield f
+        return
+    fd, tmp = tempfile.mkstemp(prefix="oxe-upload-")
+    os.close(fd)
     try:
         with open(tmp, "wb") as f:
             yield f
-            if durable and not remote:
-                f.flush()
-                os.fsync(f.fileno())
-        if remote:
-            fs, p = _filesystem(path)
-            _retrying("write", path, lambda: fs.put_file(tmp, p))
-        else:
-            os.replace(tmp, path)
+        fs, p = _filesystem(path)
+        _retrying("write", path, lambda: fs.put_file(tmp, p))
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
@@ -379,9 +349,7 @@ def create_exclusive(path: str, data: bytes) -> None:
     otherwise. Local: O_EXCL. Objects: a conditional create (S3 If-None-Match, GCS
     ifGenerationMatch=0), exclusive where the store honours it."""
     if not is_url(path):
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
+        local_files.create_exclusive(path, data)
         return
     fs, p = _filesystem(path)
 
@@ -397,8 +365,7 @@ def create_exclusive(path: str, data: bytes) -> None:
 def remove(path: str) -> None:
     """Delete one file or object (absent is fine)."""
     if not is_url(path):
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(path)
+        local_files.remove(path)
         return
     fs, p = _filesystem(path)
 
