@@ -17,7 +17,7 @@ import numpy as np
 
 from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import SourceError
-from oxe_pipeline.io import example_proto, tfrecord
+from oxe_pipeline.io import example_plan, example_proto, tfrecord
 from oxe_pipeline.io.rlds_write import (
     TFRECORD,
     EpisodeSerializer,
@@ -224,7 +224,7 @@ class EpisodeParser:
     ``parse(record) -> {"steps": {path: array[T, ...]}, "episode_metadata": {path: value}}``;
     step arrays always have a leading time axis, images are ``bytes`` in an object array.
 
-    Records are read straight from the wire (``example_proto``) when the features allow it,
+    Records are read straight from the wire (``example_plan``) when the features allow it,
     giving exactly what TFDS's numpy parser gives; features it does not cover (encoded or ragged
     tensors), and records it does not take, go through TFDS's parser. Picklable: a worker
     unpickles the plan and needs TFDS only for that fallback (``source_path`` says where to
@@ -233,7 +233,7 @@ class EpisodeParser:
     def __init__(self, features, source_path: str | None = None):
         self._features = features
         self._source_path = source_path
-        self._plan = example_proto.read_plan(features)
+        self._plan = example_plan.read_plan(features)
         self._tfds = None
 
     def __getstate__(self) -> dict[str, Any]:
@@ -245,7 +245,7 @@ class EpisodeParser:
     def parse(self, record: bytes) -> dict[str, dict[str, Any]]:
         if self._plan is not None:
             try:
-                flat = example_proto.read_fields(self._plan, record)
+                flat = example_plan.read_fields(self._plan, record)
             except example_proto.ProtoError:
                 pass  # TFDS's parser reads it, or raises its own error
             else:

@@ -14,7 +14,7 @@ import tempfile
 from typing import Any
 
 from oxe_pipeline.core import files
-from oxe_pipeline.io import example_proto, tfrecord
+from oxe_pipeline.io import example_plan, example_proto, tfrecord
 
 TFRECORD = "tfrecord"
 
@@ -51,7 +51,7 @@ class EpisodeSerializer:
     def __init__(self, features, make_features=None):
         self._features = features
         self._make_features = make_features
-        self._plan = example_proto.write_plan(features)
+        self._plan = example_plan.write_plan(features)
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
@@ -62,7 +62,7 @@ class EpisodeSerializer:
     def serialize(self, example: dict[str, Any]) -> bytes:
         if self._plan is not None:
             try:
-                return example_proto.write_fields(self._plan, flatten(example))
+                return example_plan.write_fields(self._plan, flatten(example))
             except example_proto.ProtoError:
                 pass  # TFDS encodes it (an unencoded image), or says what does not fit
         if self._features is None:
