@@ -199,8 +199,9 @@ class StreamLoader:
     numpy stream's for any N; ``state_dict()`` is exact as of the last batch handed out, and
     ``load_state_dict(state)`` resumes there at about the cost of a fresh start.
 
-    prefetch_factor, pin_memory, multiprocessing_context: as DataLoader's (batches fed ahead
-    per worker). A new iteration continues where the last stopped (the stream is endless)."""
+    prefetch_factor, pin_memory, multiprocessing_context: as DataLoader's (prefetch_factor:
+    decoded batches each worker keeps ready; each also has the frames of its next batch). A
+    new iteration continues where the last stopped (the stream is endless)."""
 
     def __init__(
         self,
