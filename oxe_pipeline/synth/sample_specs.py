@@ -82,13 +82,7 @@ def features_from_spec(flat: dict[str, dict[str, Any]], *, for_writing: bool = F
     import tensorflow_datasets as tfds
 
     f = tfds.features
-    tree: dict[str, Any] = {}
-    for path, spec in flat.items():
-        node = tree
-        parts = path.split("/")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = _feature(spec, f, for_writing)
+    tree = nest({path: _feature(spec, f, for_writing) for path, spec in flat.items()})
 
     def build(node):
         return f.FeaturesDict({k: build(v) if isinstance(v, dict) else v for k, v in node.items()})
@@ -118,3 +112,15 @@ def _feature(spec, f, for_writing=False):
     if cls == "Scalar" or not shape:
         return f.Scalar(dtype=np.dtype(dtype))
     return f.Tensor(shape=shape, dtype=np.dtype(dtype))
+
+
+def nest(flat: dict[str, Any]) -> dict[str, Any]:
+    """{"a/b": value} -> {"a": {"b": value}}: flat ``/``-joined paths as nested dicts."""
+    out: dict[str, Any] = {}
+    for path, value in flat.items():
+        node = out
+        parts = path.split("/")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return out

@@ -30,7 +30,12 @@ from oxe_pipeline.core.errors import OxeError
 from oxe_pipeline.io import catalog, rlds_write
 from oxe_pipeline.io.image_codec import encode_jpeg
 from oxe_pipeline.synth import scene
-from oxe_pipeline.synth.sample_specs import feature_specs, features_from_spec, resolve_spec
+from oxe_pipeline.synth.sample_specs import (
+    feature_specs,
+    features_from_spec,
+    nest,
+    resolve_spec,
+)
 from standardizers import expr as E
 from standardizers import registry
 from standardizers.gripper import get_rule
@@ -149,7 +154,7 @@ def make_raw_episode(
             },
             "episode_metadata": metadata,
         }
-    return {"steps": _nest(steps), **_nest(metadata)}
+    return {"steps": nest(steps), **nest(metadata)}
 
 
 def _write_standardized_parts(
@@ -230,17 +235,6 @@ def _metadata_value(path: str, s: dict, name: str, split: str, index: int):
         return key.startswith("has_") or (key == "success" and index % 3 != 1)
     shape = tuple(s.get("shape") or ())
     return np.zeros(shape, np.dtype(dtype)) if shape else np.dtype(dtype).type(0)
-
-
-def _nest(flat: dict[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for path, value in flat.items():
-        node = out
-        parts = path.split("/")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
-    return out
 
 
 def generate_dataset(
