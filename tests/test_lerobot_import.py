@@ -200,3 +200,24 @@ def test_hub_dataset_in_the_local_cache_converts_by_repo_id(written, tmp_path, m
         std, "local/lerobot_sample", str(tmp_path / "out"), convert.ConvertOptions(progress=False)
     )
     assert result.episodes == {"train": 3} and result.steps == {"train": 30}
+
+
+def test_a_dataset_on_a_bucket_converts_into_a_bucket(written, tmp_path):
+    """Source and data dir on an S3 server (moto, on 127.0.0.1): every file read and the layout
+    written through core/files; the result equals the local conversion's episodes."""
+    from storage_servers import environment, make_bucket, s3_server, upload_tree
+
+    std = standardizer_from_dict(SAMPLE_SPEC)
+    opts = convert.ConvertOptions(progress=False, keep_image_size=True)
+    local = convert.convert(std, written[0], str(tmp_path / "local"), opts).path
+    with s3_server() as env, environment(env):
+        make_bucket("s3://lerobot-src")
+        make_bucket("s3://lerobot-data")
+        upload_tree(written[0], "s3://lerobot-src/lerobot_sample")
+        remote = convert.convert(std, "s3://lerobot-src/lerobot_sample", "s3://lerobot-data", opts)
+        a, b = standardized(local), standardized(remote.path)
+    for key in ("action", "proprio"):
+        np.testing.assert_array_equal(np.concatenate(a[key]), np.concatenate(b[key]))
+    assert a["language"] == b["language"]
+    for role in ("primary", "wrist"):
+        assert all(np.array_equal(x, y) for x, y in zip(a[role], b[role], strict=True)), role
