@@ -13,7 +13,8 @@ Standardizers (and user spec files) write their datasheet in it::
 Every expression evaluates to float64 [T, d] (``delta`` yields [T - 1, d]). ``width`` says d from
 the source's feature specs; ``refs`` lists the features an expression reads, so a standardizer
 is validated against a source before any work starts. ``invert`` writes a value back into raw
-arrays: the sample generator uses it to lay out canonical data in a dataset's raw format.
+arrays: the sample generator uses it to lay out canonical data in a dataset's raw format. The
+functions (``concat``, ``delta``, ...) and ``ExprError`` are ``expr_functions``.
 
 A name that is not a step feature is an episode-level feature, found by ``episode_field`` in
 either layout a source may have: ``success`` reads kuka's top-level ``success`` as well as an
@@ -30,15 +31,26 @@ from typing import Any
 
 import numpy as np
 
-from standardizers import rotations
+from standardizers.expr_functions import FUNCTIONS, ExprError
+
+__all__ = [  # the language's names (ExprError defined with the functions, which raise it too)
+    "EPISODE_GROUP",
+    "Call",
+    "EvalContext",
+    "Expr",
+    "ExprError",
+    "RawWriter",
+    "Ref",
+    "episode_field",
+    "episode_field_paths",
+    "feature_width",
+    "parse",
+    "source_widths",
+]
 
 _TOKEN = re.compile(
     r"\s*(?:(?P<num>-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)|(?P<name>[A-Za-z_][A-Za-z0-9_/.\-]*)|(?P<op>[()\[\],:]))"
 )
-
-
-class ExprError(ValueError):
-    """A malformed expression, or one that does not fit the source's features."""
 
 
 # The group the RLDS builder template keeps a raw episode's features in; other sources keep them
@@ -77,7 +89,8 @@ class Ref:
             return self.path
         return f"{self.path}[{'' if self.start is None else self.start}:{'' if self.stop is None else self.stop}]"
 
-    def _slice(self, full_width: int) -> slice:
+    def columns(self, full_width: int) -> slice:
+        """The columns of the feature (``full_width`` wide) this reference reads."""
         if self.index is not None:
             i = self.index if self.index >= 0 else full_width + self.index
             return slice(i, i + 1)
@@ -87,7 +100,7 @@ class Ref:
         full = widths.get(self.path)
         if full is None:
             return None
-        sl = self._slice(full)
+        sl = self.columns(full)
         n = len(range(*sl.indices(full)))
         if self.index is not None and not (-full <= self.index < full):
             raise ExprError(f"{self}: index out of range for {self.path} of width {full}")
@@ -98,13 +111,13 @@ class Ref:
     def evaluate(self, ctx: EvalContext) -> np.ndarray:
         value = ctx.column(self.path)
         full = value.shape[1]
-        sl = self._slice(full)
+        sl = self.columns(full)
         if self.index is not None and not (-full <= self.index < full):
             raise ExprError(f"{self}: index out of range for {self.path} of width {full}")
         return value[:, sl]
 
     def invert(self, value: np.ndarray, raw: RawWriter) -> None:
-        raw.write(self.path, self._slice, value)
+        raw.write(self.path, self.columns, value)
 
     def refs(self) -> list[Ref]:
         return [self]
@@ -185,143 +198,6 @@ class RawWriter:
         width = self.widths[path]
         arr = self.arrays.setdefault(path, np.zeros((self.length, width)))
         arr[: value.shape[0], slicer(width)] = value
-
-
-@dataclasses.dataclass(frozen=True)
-class _Fn:
-    width: Any
-    evaluate: Any
-    invert: Any
-    doc: str
-
-
-def _sub(call: Call, i: int = 0):
-    a = call.args[i]
-    if not isinstance(a, (Ref, Call)):
-        raise ExprError(f"{call}: argument {i + 1} must be a feature or expression, got {a!r}")
-    return a
-
-
-def _num(call: Call, i: int) -> float:
-    a = call.args[i]
-    if isinstance(a, (Ref, Call)):
-        raise ExprError(f"{call}: argument {i + 1} must be a number")
-    return float(a)
-
-
-def _same_width(call, widths):
-    return _sub(call).width(widths)
-
-
-def _fixed_width(n):
-    def width(call, widths):
-        w = _sub(call).width(widths)
-        if w is not None and w != n[0]:
-            raise ExprError(f"{call}: needs width {n[0]}, got {w}")
-        return n[1]
-
-    return width
-
-
-def _concat_width(call, widths):
-    total = 0
-    for a in call.args:
-        if not isinstance(a, (Ref, Call)):
-            raise ExprError(f"{call}: concat takes expressions only")
-        w = a.width(widths)
-        if w is None:
-            return None
-        total += w
-    return total
-
-
-def _concat_eval(call, ctx):
-    parts = [a.evaluate(ctx) for a in call.args]
-    n = min(p.shape[0] for p in parts)
-    return np.concatenate([p[:n] for p in parts], axis=1)
-
-
-def _concat_invert(call, value, raw):
-    offset = 0
-    for a in call.args:
-        w = a.width(raw.widths)
-        a.invert(value[:, offset : offset + w], raw)
-        offset += w
-
-
-def _zeros_eval(call, ctx):
-    return np.zeros((ctx.length, int(_num(call, 0))))
-
-
-def _const_eval(call, ctx):
-    n = int(_num(call, 1)) if len(call.args) > 1 else 1
-    return np.full((ctx.length, n), _num(call, 0))
-
-
-def _nothing(call, value, raw):
-    return None
-
-
-def _delta_eval(call, ctx):
-    x = _sub(call).evaluate(ctx)
-    return x[1:] - x[:-1]
-
-
-def _delta_invert(call, value, raw):
-    # value[t] = x[t+1] - x[t]; the last row has no successor. Start from what is already
-    # written there (e.g. the proprio pose), so both stay consistent.
-    child = _sub(call)
-    start = np.zeros((1, value.shape[1]))
-    if isinstance(child, Ref) and child.path in raw.arrays:
-        start = raw.arrays[child.path][0:1, child._slice(raw.widths[child.path])]
-    steps = value[: raw.length - 1]
-    child.invert(np.concatenate([start, start + np.cumsum(steps, axis=0)]), raw)
-
-
-FUNCTIONS: dict[str, _Fn] = {
-    "concat": _Fn(_concat_width, _concat_eval, _concat_invert, "side-by-side columns"),
-    "zeros": _Fn(lambda c, w: int(_num(c, 0)), _zeros_eval, _nothing, "zeros(n): n zero columns"),
-    "const": _Fn(
-        lambda c, w: int(_num(c, 1)) if len(c.args) > 1 else 1,
-        _const_eval,
-        _nothing,
-        "const(v[, n]): n columns of v",
-    ),
-    "quat_to_euler": _Fn(
-        _fixed_width((4, 3)),
-        lambda c, ctx: rotations.quat_to_euler(_sub(c).evaluate(ctx)),
-        lambda c, v, raw: _sub(c).invert(rotations.euler_to_quat(v), raw),
-        "quaternion (x, y, z, w) -> euler (roll, pitch, yaw)",
-    ),
-    "axis_angle_to_euler": _Fn(
-        _fixed_width((3, 3)),
-        lambda c, ctx: rotations.axis_angle_to_euler(_sub(c).evaluate(ctx)),
-        None,
-        "rotation vector -> euler (roll, pitch, yaw)",
-    ),
-    "delta": _Fn(_same_width, _delta_eval, _delta_invert, "x[t+1] - x[t]; one row fewer"),
-    "wrap": _Fn(
-        _same_width,
-        lambda c, ctx: rotations.wrap_angle(_sub(c).evaluate(ctx)),
-        lambda c, v, raw: _sub(c).invert(v, raw),
-        "angles wrapped to [-pi, pi)",
-    ),
-    "neg": _Fn(
-        _same_width,
-        lambda c, ctx: -_sub(c).evaluate(ctx),
-        lambda c, v, raw: _sub(c).invert(-v, raw),
-        "negation",
-    ),
-    "scale": _Fn(
-        _same_width,
-        lambda c, ctx: _sub(c).evaluate(ctx) * _num(c, 1),
-        lambda c, v, raw: _sub(c).invert(v / _num(c, 1), raw),
-        "scale(x, k): x * k",
-    ),
-}
-
-
-# ------------------------------------------------------------------------------------ parsing
 
 
 def parse(text: str) -> Expr:
