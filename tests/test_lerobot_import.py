@@ -184,6 +184,13 @@ def test_a_damaged_dataset_names_dataset_episode_and_field(written, tmp_path):
     os.remove(os.path.join(root, "videos", "observation.images.wrist", "chunk-000", "file-000.mp4"))
     with pytest.raises(SourceError, match=r"episode 0, field 'observation.images.wrist'.*missing"):
         convert.convert(std, root, str(tmp_path / "out2"), opts)
+    shutil.rmtree(os.path.join(root, "meta", "episodes"))
+    with pytest.raises(SourceError, match=r"damaged: no meta/episodes/"):
+        convert.convert(std, root, str(tmp_path / "out3"), opts)
+    info = os.path.join(root, "meta", "info.json")
+    json.dump({**json.load(open(info)), "codebase_version": "v1.6"}, open(info, "w"))
+    with pytest.raises(SourceError, match=r"damaged: codebase_version 'v1.6' is not supported"):
+        convert.convert(std, root, str(tmp_path / "out4"), opts)
 
 
 def test_hub_dataset_in_the_local_cache_converts_by_repo_id(written, tmp_path, monkeypatch):

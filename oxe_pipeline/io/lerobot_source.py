@@ -95,7 +95,8 @@ def resolve(src: str) -> str | None:
 
 def prepare(root: str, data_dir: str, version: str) -> str:
     """Lay the LeRobot dataset at ``root`` out as a raw TFDS dataset of ``version`` under
-    ``data_dir/.lerobot_sources/`` (reused when already complete); out: its path."""
+    ``data_dir/.lerobot_sources/`` (reused when complete and the episode tables are unchanged);
+    out: its path."""
     info = files.read_json(files.join(root, INFO))
     name = _dataset_name(root)
     code = info.get("codebase_version")
@@ -104,8 +105,9 @@ def prepare(root: str, data_dir: str, version: str) -> str:
             f"LeRobot dataset {root}: codebase_version {code!r} is not supported "
             f"(supported: {', '.join(VERSIONS)})"
         )
+    tokens = [files.change_token(p) for p in _episode_tables(root, info)]
     key = hashlib.sha256(
-        json.dumps([files.absolute(root), info, version], sort_keys=True).encode()
+        json.dumps([files.absolute(root), info, version, tokens], sort_keys=True).encode()
     ).hexdigest()[:12]
     out = files.join(data_dir, LAYOUT_DIR, f"{name}-{key}", version)
     if files.exists(files.join(out, "dataset_info.json")):
@@ -113,6 +115,21 @@ def prepare(root: str, data_dir: str, version: str) -> str:
     files.makedirs(out)
     _write_layout(root, info, name, version, out)
     return out
+
+
+def _episode_tables(root: str, info: dict) -> list[str]:
+    """The files that list the episodes (v3.0: meta/episodes/*/*.parquet; v2.1: episodes.jsonl):
+    a layout is reused only while they are unchanged."""
+    if info.get("codebase_version") == "v2.1":
+        return [files.join(root, "meta", "episodes.jsonl")]
+    meta_dir = files.join(root, "meta", "episodes")
+    if not files.isdir(meta_dir):
+        raise SourceError(f"LeRobot dataset {root}: no meta/episodes/ (the episodes table)")
+    return [
+        files.join(meta_dir, sub, name)
+        for sub in sorted(files.listdir(meta_dir))
+        for name in sorted(files.listdir(files.join(meta_dir, sub)))
+    ]
 
 
 def _dataset_name(root: str) -> str:
@@ -239,12 +256,10 @@ def _episode_files(root: str, info: dict) -> list[EpisodeFiles]:
                 EpisodeFiles(ep, files.join(root, info["data_path"].format(**loc)), None, vids)
             )
         return sorted(out, key=lambda e: e.index)
-    meta_dir = files.join(root, "meta", "episodes")
-    for sub in sorted(files.listdir(meta_dir)):
-        for name in sorted(files.listdir(files.join(meta_dir, sub))):
-            table = _read_table(files.join(meta_dir, sub, name))
-            for row in table.select(_episode_columns(table, videos)).to_pylist():
-                out.append(_v3_episode(root, info, row, videos))
+    for path in _episode_tables(root, info):
+        table = _read_table(path)
+        for row in table.select(_episode_columns(table, videos)).to_pylist():
+            out.append(_v3_episode(root, info, row, videos))
     return sorted(out, key=lambda e: e.index)
 
 
