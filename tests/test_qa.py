@@ -167,12 +167,25 @@ def test_json_and_parquet_follow_the_contract(planted):
     with open(os.path.join(path, qa.QA_FILE)) as f:
         doc = json.load(f)
     keys = {"qa_version", "dataset", "fingerprint", "declared", "flag_codes", "thresholds"}
-    keys |= {"summary", "episodes"}
+    keys |= {"summary", "episodes", "dataset_findings", "motion"}
     assert set(doc) == keys
     assert doc["qa_version"] == 1 and doc["dataset"] == qa.dataset_name(path)
     assert doc["fingerprint"] == dataset_fingerprint(path)[0]
     assert doc["thresholds"]["idle_motion_norm"] == checks.IDLE_MOTION_NORM
-    assert set(doc["summary"]) == {"num_episodes", "num_steps", "flagged", "idle_steps"}
+    assert set(doc["summary"]) == {
+        "num_episodes",
+        "num_steps",
+        "flagged",
+        "idle_steps",
+        "dataset_flagged",
+    }
+    # dataset-level findings: each a stable code, a severity and one line naming the dataset
+    for f in doc["dataset_findings"]:
+        assert qa.FLAG_CODES[f["flag"]] == (f["code"], f["severity"])
+        assert f["reason"].startswith(f"{f['code']} {f['flag']}: dataset {doc['dataset']}")
+    found = [f["flag"] for f in doc["dataset_findings"]]
+    assert doc["summary"]["dataset_flagged"] == {k: found.count(k) for k in sorted(set(found))}
+    assert doc["motion"]["dataset"] == doc["dataset"] or "dims" in doc["motion"]
     assert set(doc["summary"]["flagged"]) == set(qa.FLAGS)
     keys = {"split", "index", "num_steps", "flags", "idle_steps", "duplicate_of", "reasons"}
     assert all(set(e) == keys for e in doc["episodes"])

@@ -34,8 +34,8 @@ FRACTAL, TACO = "fractal20220817_data", "taco_play"
 OPTIONS = convert.ConvertOptions(
     progress=False, image_size=(32, 32), wrist_size=(16, 16), episodes_per_shard=2
 )
-OUTPUTS = ("oxe_qa.json", "oxe_qa.parquet", "qa_summary.png", "qa_summary.txt")
-WHEREVER = OUTPUTS[:3]  # the same bytes wherever they are written (the text names its folder)
+OUTPUTS = ("oxe_qa.json", "oxe_qa.parquet", "qa_summary.png", "qa_summary.txt", "qa_motion.png")
+WHEREVER = tuple(o for o in OUTPUTS if o != "qa_summary.txt")  # the text names its folder
 
 
 def _converted(name: str, base, seed: int, episodes: dict, level: str = "easy") -> str:
@@ -105,7 +105,8 @@ def assert_duplicates_flagged(written: dict[str, bytes]) -> None:
 
 def test_the_in_process_run_flags_duplicates_within_and_across_datasets(reference):
     assert {os.path.basename(p) for p in reference} >= set(OUTPUTS)
-    assert len(reference) == 2 + 3 * 3  # summary + per dataset json, parquet, stored records
+    # summary text and plot, motion plot + per dataset json, parquet, stored records
+    assert len(reference) == 3 + 3 * 3
     assert_duplicates_flagged(reference)
 
 

@@ -3,12 +3,16 @@
 ``run_qa(PATH)`` reads every episode of a dataset (or of every dataset in a data dir) once, in
 shard order, runs the checks of ``qa_episode`` / ``qa_checks`` and writes, per dataset,
 ``oxe_qa.json`` and ``oxe_qa.parquet`` beside the data (under ``OUT/NAME/VERSION/`` with
-``out``), plus a run summary ``qa_summary.txt`` / ``qa_summary.png``. The JSON is the contract
+``out``), plus a run summary ``qa_summary.txt`` / ``qa_summary.png`` and the action-motion plot
+``qa_motion.png``. The JSON is the contract
 other code reads::
 
     {"qa_version": 1, "dataset": NAME, "fingerprint": FP, "declared": ["no_language", ...],
      "flag_codes": {flag: {"code": "QA001", "severity": "warning"}}, "thresholds": {...},
-     "summary": {"num_episodes": N, "num_steps": S, "flagged": {flag: episodes}, "idle_steps": n},
+     "summary": {"num_episodes": N, "num_steps": S, "flagged": {flag: episodes}, "idle_steps": n,
+                 "dataset_flagged": {flag: findings}},
+     "dataset_findings": [{"flag", "code", "severity", "field", "dims", "reason", ...}],
+     "motion": {per dimension: slope, r2, lag, ...; or "not checkable" and why} (``qa_motion``),
      "episodes": [{"split": "train", "index": i, "num_steps": T, "flags": [...],
                    "idle_steps": [[start, end], ...], "duplicate_of": null | "NAME/split/index",
                    "reasons": [...]}]}
@@ -37,7 +41,7 @@ from collections.abc import Sequence
 from oxe_pipeline.core import files
 from oxe_pipeline.core.errors import OutputError, OxeError, SpecError
 from oxe_pipeline.core.local_pool import forked_pool
-from oxe_pipeline.stats import qa_groups, qa_pipeline, qa_report
+from oxe_pipeline.stats import qa_groups, qa_motion_flags, qa_pipeline, qa_report
 from oxe_pipeline.stats import qa_steps as steps
 from oxe_pipeline.stats.dataset import current_fingerprint, find_datasets
 from oxe_pipeline.stats.qa_episode import (  # re-exported: the flags are part of qa's contract
@@ -55,6 +59,8 @@ from oxe_pipeline.stats.qa_steps import (  # re-exported: the files and names of
     dataset_name,
     qa_document,
 )
+
+MOTION_PLOT = "qa_motion.png"  # the action-motion fit per dataset and dimension, beside the summary
 
 __all__ = [
     "FLAGS",
@@ -183,6 +189,8 @@ def _row(plan: steps.DatasetPlan, doc: dict) -> dict:
         "declared": doc["declared"],
         "reused": plan.stored,
         **doc["summary"],
+        "dataset_findings": doc["dataset_findings"],
+        "motion": doc["motion"],
     }
 
 
@@ -238,6 +246,9 @@ def run_qa(
         summary["summary_text"], qa_report.summary_text(summary, FLAGS).encode()
     )
     qa_report.plot_summary(rows, FLAGS, summary["summary_plot"])
+    summary["motion_plot"] = qa_motion_flags.plot_motion(
+        [r["motion"] for r in rows], files.join(summary_dir, MOTION_PLOT)
+    )
     summary["seconds"] = round(time.monotonic() - start, 2)
     return summary
 

@@ -26,7 +26,18 @@ FLAGS = (
 )
 # findings about a whole dataset, reported once per dataset ("dataset_findings"), never per
 # episode
-DATASET_FLAGS = ("constant_dimension", "statistics_mismatch")
+# the action-motion check's dataset-level flags (qa_motion_flags) -> (stable code, severity);
+# "error": the action means something else than its schema says (normalization cannot fix
+# it); "warning": a curator should look
+MOTION_FLAG_CODES = {
+    "action_sign_flipped": ("QA101", "error"),
+    "action_scale": ("QA102", "warning"),
+    "action_frame": ("QA103", "error"),
+    "gripper_inverted": ("QA104", "error"),
+    "action_lag": ("QA105", "warning"),
+    "action_unexplained": ("QA106", "warning"),
+}
+DATASET_FLAGS = ("constant_dimension", "statistics_mismatch")  # and the motion flags above
 # each flag's stable code and severity ("error": unusable for training as it is; "warning":
 # a curator should look; "info": often the data's nature), for reports and CI gating
 # (`oxe qa --fail-on SEVERITY`). Codes never change meaning; new flags get new codes.
@@ -46,16 +57,19 @@ FLAG_CODES = {
     "constant_dimension": ("QA012", "info"),
     "statistics_mismatch": ("QA013", "error"),
     "near_duplicate": ("QA014", "warning"),
+    **MOTION_FLAG_CODES,
 }
 
 
 def flags_at_least(summary: dict[str, Any], severity: str) -> dict[str, int]:
-    """Episodes flagged with a severity of at least ``severity``, per flag, over a run's
-    datasets (``run_qa``'s summary); empty when none."""
+    """Episodes (for a dataset-level flag: datasets' findings) flagged with a severity of at
+    least ``severity``, per flag, over a run's datasets (``run_qa``'s summary); empty when
+    none."""
     floor = SEVERITIES.index(severity)
     out: dict[str, int] = {}
+    total = summary["total"]
     for flag, (_, sev) in FLAG_CODES.items():
-        n = summary["total"]["flagged"].get(flag, 0)
+        n = total["flagged"].get(flag, 0) + total.get("dataset_flagged", {}).get(flag, 0)
         if SEVERITIES.index(sev) >= floor and n:
             out[flag] = n
     return out

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from oxe_pipeline.core import figures, schema
+from oxe_pipeline.stats.qa_flags import MOTION_FLAG_CODES
 from oxe_pipeline.stats.qa_motion import DIMS, LAG_MIN_GAIN, LAG_RESIDUAL, beats_lag_zero
 
 R2_MIN = 0.5
@@ -34,16 +35,6 @@ SCALE_TOLERANCE = 2.0
 R2_UNRELATED = 0.1
 FRAME_MARGIN = 0.1
 GRIPPER_R_MIN = 0.5
-# flag -> (stable code, severity); "error": the action means something else than its schema
-# says (normalization cannot fix it); "warning": a curator should look
-MOTION_FLAG_CODES = {
-    "action_sign_flipped": ("QA101", "error"),
-    "action_scale": ("QA102", "warning"),
-    "action_frame": ("QA103", "error"),
-    "gripper_inverted": ("QA104", "error"),
-    "action_lag": ("QA105", "warning"),
-    "action_unexplained": ("QA106", "warning"),
-}
 UNIT_FACTORS = {
     57.29578: "degrees for radians?",
     1 / 57.29578: "radians for degrees?",

@@ -66,7 +66,16 @@ def total(rows: Sequence[dict[str, Any]], flags: Sequence[str]) -> dict[str, Any
         "num_steps": sum(r["num_steps"] for r in rows),
         "flagged": {f: sum(r["flagged"][f] for r in rows) for f in flags},
         "idle_steps": sum(r["idle_steps"] for r in rows),
+        "dataset_flagged": _added([r.get("dataset_flagged", {}) for r in rows]),
     }
+
+
+def _added(counts: Sequence[dict[str, int]]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for c in counts:
+        for k, n in c.items():
+            out[k] = out.get(k, 0) + n
+    return dict(sorted(out.items()))
 
 
 def _pct(n: int, of: int) -> str:
@@ -93,6 +102,10 @@ def summary_text(summary: dict[str, Any], flags: Sequence[str]) -> str:
             )
         for f in flags:
             lines.append(f"  {f:<24} {_pct(r['flagged'][f], n)}")
+        for f, k in r.get("dataset_flagged", {}).items():
+            lines.append(f"  {f:<24} {k} dataset finding{'s' if k > 1 else ''}")
+        for finding in r.get("dataset_findings", []):
+            lines.append(f"    {finding['reason']}")
         if r.get("qa_json"):
             lines.append(f"  written: {r['qa_json']}, {r['qa_parquet']}")
         lines.append("")

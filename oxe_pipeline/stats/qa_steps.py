@@ -14,9 +14,10 @@ from oxe_pipeline.core import files, schema
 from oxe_pipeline.core.errors import EpisodeError, OxeError
 from oxe_pipeline.io import rlds, tfrecord
 from oxe_pipeline.stats import qa_checks as checks
-from oxe_pipeline.stats import qa_groups, qa_report, qa_store
+from oxe_pipeline.stats import qa_groups, qa_motion, qa_motion_flags, qa_report, qa_store
 from oxe_pipeline.stats.dataset import STATS_FILE, dataset_fingerprint
 from oxe_pipeline.stats.qa_episode import (
+    FINDINGS_KEY,
     FLAG_CODES,
     FLAGS,
     EpisodeArrays,
@@ -189,9 +190,40 @@ def dataset_records(
         if m[0] == "stored":
             return m[1], m[2]
     pairs = sorted((m[1:] for m in members), key=lambda p: (p[0].split, p[0].index))
-    records = [record for record, _ in pairs]
-    findings = dataset_pass(plan.name, plan.encoding, records, [a for _, a in pairs])
-    return records, findings or {}
+    records, arrays = [record for record, _ in pairs], [a for _, a in pairs]
+    statistics = _statistics(plan.path)
+    findings = dataset_pass(plan.name, plan.encoding, records, arrays, statistics, plan.declared)
+    findings = dict(findings or {})
+    findings["motion"] = dataset_motion(plan.path, arrays)
+    findings[FINDINGS_KEY] = [
+        *findings.get(FINDINGS_KEY, []),
+        *qa_motion_flags.motion_flags(findings["motion"]),
+    ]
+    return records, findings
+
+
+def _statistics(path: str) -> dict | None:
+    """The dataset's dataset_statistics.json (None when it has none), for dataset_pass."""
+    stats_path = files.join(path, STATS_FILE)
+    return files.read_json(stats_path) if files.exists(stats_path) else None
+
+
+def dataset_motion(path: str, arrays: Sequence[EpisodeArrays]) -> dict[str, Any]:
+    """The action-motion report of a dataset's episodes (``qa_motion``: per dimension the sign,
+    scale, lag and fit of the action against the proprio's motion, where its standardizer
+    declares the proprio's end-effector pose; "not checkable" with the reason otherwise)."""
+    acc = qa_motion.motion_accumulator(qa_motion.motion_layout(path))
+    for a in arrays:
+        acc.add(a)
+    return qa_motion.motion_report(acc)
+
+
+def dataset_flagged(findings: dict[str, Any]) -> dict[str, int]:
+    """Dataset-level findings per flag (constant_dimension, ..., the motion flags)."""
+    out: dict[str, int] = {}
+    for f in findings.get(FINDINGS_KEY, []):
+        out[f["flag"]] = out.get(f["flag"], 0) + 1
+    return dict(sorted(out.items()))
 
 
 def qa_document(ds: DatasetQA) -> dict[str, Any]:
@@ -209,7 +241,10 @@ def qa_document(ds: DatasetQA) -> dict[str, Any]:
             "num_steps": sum(e.num_steps for e in eps),
             "flagged": {f: sum(f in e.flags for e in eps) for f in FLAGS},
             "idle_steps": sum(e - s for ep in eps for s, e in ep.idle_steps),
+            "dataset_flagged": dataset_flagged(ds.findings),
         },
+        FINDINGS_KEY: list(ds.findings.get(FINDINGS_KEY, [])),
+        "motion": ds.findings.get("motion"),
         "episodes": [e.as_json() for e in eps],
     }
 
