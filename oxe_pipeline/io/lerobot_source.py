@@ -10,21 +10,17 @@ task_index) are left out. A spec file names those features, e.g.
 (PyAV, ``video_codec.decode``) and stored as PNG, so the only lossy step after LeRobot's codec is
 the standard schema's JPEG; image features pass through as stored.
 
-Where the files are (huggingface/lerobot v0.4.4, src/lerobot/datasets/utils.py):
-v3.0 reads meta/episodes/*.parquet (each episode's data file, row range, and per camera the video
-file and the episode's start time in it); v2.1 reads meta/episodes.jsonl and meta/tasks.jsonl
-and one parquet and one mp4 per episode (info.json's ``data_path`` / ``video_path`` templates).
-Every file is read through ``core.files``, so the dataset may be on a bucket; the layout is
+Where each episode's files are is ``lerobot_files``' part. Every file is read through
+``core.files``, so the dataset may be on a bucket; the layout is
 written under the output's data dir, in ``.lerobot_sources/``, with ``lerobot_source.json``
 (the dataset's fps and origin) beside it. Its ``dataset_info.json`` is written last: a layout
-that has it is complete and is reused.
+that has it is complete and is reused while info.json and the episode tables are unchanged.
+Each video file is decoded forward once, holding only the current episode's frames.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
-import io
 import json
 import os
 import re
@@ -34,7 +30,7 @@ import numpy as np
 
 from oxe_pipeline.core import files
 from oxe_pipeline.core.errors import SourceError
-from oxe_pipeline.io import rlds, video_codec
+from oxe_pipeline.io import lerobot_files, rlds, video_codec
 
 LEROBOT_SOURCE_FILE = "lerobot_source.json"  # export_plan.control_fps reads it back
 LAYOUT_DIR = ".lerobot_sources"
@@ -42,16 +38,6 @@ INFO = "meta/info.json"
 INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 TASK_FEATURE = "task"
 VERSIONS = ("v3.0", "v2.1")
-
-
-@dataclasses.dataclass(frozen=True)
-class EpisodeFiles:
-    """Where one episode is: its data file and rows, and per video key (file, start time)."""
-
-    index: int
-    data_file: str
-    rows: tuple[int, int] | None  # [from, to) of the data file's rows; None: by episode_index
-    videos: dict[str, tuple[str, float]]
 
 
 def is_lerobot_dataset(path: str) -> bool:
@@ -105,7 +91,7 @@ def prepare(root: str, data_dir: str, version: str) -> str:
             f"LeRobot dataset {root}: codebase_version {code!r} is not supported "
             f"(supported: {', '.join(VERSIONS)})"
         )
-    tokens = [files.change_token(p) for p in _episode_tables(root, info)]
+    tokens = [files.change_token(p) for p in lerobot_files.episode_tables(root, info)]
     key = hashlib.sha256(
         json.dumps([files.absolute(root), info, version, tokens], sort_keys=True).encode()
     ).hexdigest()[:12]
@@ -115,21 +101,6 @@ def prepare(root: str, data_dir: str, version: str) -> str:
     files.makedirs(out)
     _write_layout(root, info, name, version, out)
     return out
-
-
-def _episode_tables(root: str, info: dict) -> list[str]:
-    """The files that list the episodes (v3.0: meta/episodes/*/*.parquet; v2.1: episodes.jsonl):
-    a layout is reused only while they are unchanged."""
-    if info.get("codebase_version") == "v2.1":
-        return [files.join(root, "meta", "episodes.jsonl")]
-    meta_dir = files.join(root, "meta", "episodes")
-    if not files.isdir(meta_dir):
-        raise SourceError(f"LeRobot dataset {root}: no meta/episodes/ (the episodes table)")
-    return [
-        files.join(meta_dir, sub, name)
-        for sub in sorted(files.listdir(meta_dir))
-        for name in sorted(files.listdir(files.join(meta_dir, sub)))
-    ]
 
 
 def _dataset_name(root: str) -> str:
@@ -144,15 +115,19 @@ def _write_layout(root: str, info: dict, name: str, version: str, out: str) -> N
     """Write the shards (one per split), lerobot_source.json, then the TFDS metadata."""
     feats = {k: v for k, v in info["features"].items() if k not in INDEX_COLUMNS}
     features = _tfds_features(feats)
-    tasks = _tasks(root, info)
-    episodes = _episode_files(root, info)
+    tasks = lerobot_files.task_texts(root, info)
+    episodes = lerobot_files.episode_files(root, info)
     reader = _Reader(root, info, feats, tasks)
     split_shards = {}
-    for split, indices in _splits(info, len(episodes)).items():
-        records = (rlds.serialize_episode(features, reader.episode(episodes[i])) for i in indices)
-        path = files.join(out, rlds.shard_filename(name, split, 0, 1))
-        num_bytes = rlds.write_records_atomically(path, records)
-        split_shards[split] = [(len(indices), num_bytes)]
+    try:
+        for split, indices in _splits(info, len(episodes)).items():
+            raw = (reader.episode(episodes[i]) for i in indices)
+            records = (rlds.serialize_episode(features, ep) for ep in raw)
+            path = files.join(out, rlds.shard_filename(name, split, 0, 1))
+            num_bytes = rlds.write_records_atomically(path, records)
+            split_shards[split] = [(len(indices), num_bytes)]
+    finally:
+        reader.close()
     files.write_json_atomically(
         files.join(out, LEROBOT_SOURCE_FILE),
         {
@@ -216,75 +191,44 @@ def _splits(info: dict, num_episodes: int) -> dict[str, list[int]]:
     return out or {"train": list(range(num_episodes))}
 
 
-def _read_table(path: str):
-    import pyarrow.parquet as pq
+class _VideoCursor:
+    """One video file decoded forward once: ``take(numbers)`` gives the frames with those numbers
+    (round(t * fps)) as PNG, decoding on from where the last call stopped, so only an episode's
+    frames are held; the file is reopened only when an earlier frame is asked for."""
 
-    return pq.read_table(io.BytesIO(files.read_bytes(path)))
+    def __init__(self, path: str, fps: float):
+        self.path, self.fps = path, fps
+        self._file: Any = None
+        self._decoded: Any = None
+        self._next = 0  # the number of the next frame the decoder gives
 
+    def close(self) -> None:
+        """Close the decoder and the file."""
+        if self._decoded is not None:
+            self._decoded.close()
+            self._file.close()
+        self._file = self._decoded = None
 
-def _jsonl(path: str) -> list[dict]:
-    return [json.loads(line) for line in files.read_bytes(path).decode().splitlines() if line]
+    def take(self, numbers: list[int]) -> dict[int, bytes]:
+        """{number: PNG bytes} of the wanted frames the file has (a missing one is left out)."""
+        import cv2
 
-
-def _tasks(root: str, info: dict) -> dict[int, str]:
-    """task_index -> task text (v3.0: meta/tasks.parquet indexed by text; v2.1: tasks.jsonl)."""
-    if info["codebase_version"] == "v2.1":
-        return {
-            int(t["task_index"]): t["task"] for t in _jsonl(files.join(root, "meta/tasks.jsonl"))
-        }
-    table = _read_table(files.join(root, "meta/tasks.parquet"))
-    text = [c for c in table.column_names if c != "task_index"][0]
-    return dict(
-        zip(table.column("task_index").to_pylist(), table.column(text).to_pylist(), strict=True)
-    )
-
-
-def _episode_files(root: str, info: dict) -> list[EpisodeFiles]:
-    """Every episode's files, in episode order."""
-    videos = [k for k, v in info["features"].items() if v["dtype"] == "video"]
-    chunk = int(info.get("chunks_size", 1000))
-    out = []
-    if info["codebase_version"] == "v2.1":
-        for row in _jsonl(files.join(root, "meta/episodes.jsonl")):
-            ep = int(row["episode_index"])
-            loc = {"episode_chunk": ep // chunk, "episode_index": ep}
-            vids = {
-                k: (files.join(root, info["video_path"].format(video_key=k, **loc)), 0.0)
-                for k in videos
-            }
-            out.append(
-                EpisodeFiles(ep, files.join(root, info["data_path"].format(**loc)), None, vids)
-            )
-        return sorted(out, key=lambda e: e.index)
-    for path in _episode_tables(root, info):
-        table = _read_table(path)
-        for row in table.select(_episode_columns(table, videos)).to_pylist():
-            out.append(_v3_episode(root, info, row, videos))
-    return sorted(out, key=lambda e: e.index)
-
-
-def _episode_columns(table, videos: list[str]) -> list[str]:
-    cols = ["episode_index", "data/chunk_index", "data/file_index"]
-    cols += ["dataset_from_index", "dataset_to_index"]
-    for k in videos:
-        cols += [f"videos/{k}/chunk_index", f"videos/{k}/file_index", f"videos/{k}/from_timestamp"]
-    return cols
-
-
-def _v3_episode(root: str, info: dict, row: dict, videos: list[str]) -> EpisodeFiles:
-    data = info["data_path"].format(
-        chunk_index=row["data/chunk_index"], file_index=row["data/file_index"]
-    )
-    vids = {}
-    for k in videos:
-        path = info["video_path"].format(
-            video_key=k,
-            chunk_index=row[f"videos/{k}/chunk_index"],
-            file_index=row[f"videos/{k}/file_index"],
-        )
-        vids[k] = (files.join(root, path), float(row[f"videos/{k}/from_timestamp"]))
-    rows = (int(row["dataset_from_index"]), int(row["dataset_to_index"]))
-    return EpisodeFiles(int(row["episode_index"]), files.join(root, data), rows, vids)
+        wanted = set(numbers)
+        if not wanted:
+            return {}
+        if self._decoded is None or min(wanted) < self._next:
+            self.close()
+            self._file = files.open_read(self.path)
+            self._decoded, self._next = video_codec.decode(self._file), 0
+        out, last = {}, max(wanted)
+        for t, frame in self._decoded:
+            number = round(t * self.fps)
+            self._next = number + 1
+            if number in wanted:
+                out[number] = cv2.imencode(".png", frame[..., ::-1])[1].tobytes()
+            if number >= last:
+                break
+        return out
 
 
 class _Reader:
@@ -294,16 +238,16 @@ class _Reader:
     def __init__(self, root: str, info: dict, feats: dict[str, dict], tasks: dict[int, str]):
         self.root, self.fps, self.feats, self.tasks = root, float(info["fps"]), feats, tasks
         self._data: tuple[str, Any] | None = None
-        self._video: dict[str, tuple[str, dict[int, bytes]]] = {}
+        self._video: dict[str, _VideoCursor] = {}
 
     def _fail(self, ep: int, field: str, what: str) -> SourceError:
         return SourceError(f"LeRobot dataset {self.root}, episode {ep}, field {field!r}: {what}")
 
-    def _rows(self, ep: EpisodeFiles):
+    def _rows(self, ep: lerobot_files.EpisodeFiles):
         if self._data is None or self._data[0] != ep.data_file:
             if not files.exists(ep.data_file):
                 raise self._fail(ep.index, "data", f"data file {ep.data_file} is missing")
-            self._data = (ep.data_file, _read_table(ep.data_file))
+            self._data = (ep.data_file, lerobot_files.read_table(ep.data_file))
         table = self._data[1]
         index = np.asarray(table.column("episode_index").to_numpy())
         picked = np.flatnonzero(index == ep.index)
@@ -311,22 +255,24 @@ class _Reader:
             raise self._fail(ep.index, "episode_index", f"no rows in {ep.data_file}")
         return table.take(picked)
 
-    def _frames(self, ep: int, key: str, path: str) -> dict[int, bytes]:
-        """Frame number (round(t * fps)) -> PNG of every frame of one video file, decoded once."""
-        import cv2
+    def _frames(self, ep: int, key: str, path: str, want: list[int]) -> dict[int, bytes]:
+        """The frames numbered ``want`` (round(t * fps)) of one camera's video file, as PNG."""
+        cursor = self._video.get(key)
+        if cursor is None or cursor.path != path:
+            if cursor is not None:
+                cursor.close()
+            if not files.exists(path):
+                raise self._fail(ep, key, f"video file {path} is missing")
+            cursor = self._video[key] = _VideoCursor(path, self.fps)
+        return cursor.take(want)
 
-        if key in self._video and self._video[key][0] == path:
-            return self._video[key][1]
-        if not files.exists(path):
-            raise self._fail(ep, key, f"video file {path} is missing")
-        frames = {}
-        with files.open_read(path) as f:
-            for t, frame in video_codec.decode(f):
-                frames[round(t * self.fps)] = cv2.imencode(".png", frame[..., ::-1])[1].tobytes()
-        self._video[key] = (path, frames)
-        return frames
+    def close(self) -> None:
+        """Close the video files still open."""
+        for cursor in self._video.values():
+            cursor.close()
+        self._video = {}
 
-    def episode(self, ep: EpisodeFiles) -> dict[str, Any]:
+    def episode(self, ep: lerobot_files.EpisodeFiles) -> dict[str, Any]:
         """One episode as the nested example the layout's features serialize."""
         table = self._rows(ep)
         n = table.num_rows
@@ -335,8 +281,8 @@ class _Reader:
         for key, ft in self.feats.items():
             if ft["dtype"] == "video":
                 path, start = ep.videos[key]
-                frames = self._frames(ep.index, key, path)
                 want = [round((start + t) * self.fps) for t in stamps]
+                frames = self._frames(ep.index, key, path, want)
                 gone = [i for i, w in enumerate(want) if w not in frames]
                 if gone:
                     raise self._fail(
