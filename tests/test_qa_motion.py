@@ -33,29 +33,15 @@ BUILT_IN = {n: e for n, e in registry.entries().items() if isinstance(e, Standar
 GENERATED = [n for n in BUILT_IN if n in set(catalog.names())]
 
 
-@dataclasses.dataclass
-class _AsStored(scene.CanonicalEpisode):
-    """A canonical episode whose proprio is laid out as the datasheet declares the real
-    dataset stores it (rotation format, gripper polarity)."""
-
-    declared: ProprioPose | None = None
-    width: int = 7
-
-    def proprio(self) -> np.ndarray:
-        base = super().proprio()
-        return base if self.declared is None else self.declared.proprio_of(base, self.width)
-
-
 def _episodes(name: str, writer: Standardizer, reader: Standardizer | None = None, count=6):
     """EpisodeArrays of ``count`` generated episodes: raw data written by ``writer`` (the
-    correct standardizer), standardized by ``reader`` (default the same)."""
+    correct standardizer, which lays the pose out in the proprio as the datasheet declares it),
+    standardized by ``reader`` (default the same)."""
     spec = samples.resolve_spec(catalog.feature_spec(name), writer)
-    width = writer.proprio_dim(*samples.feature_specs(spec)) or 7
     out = []
     for i in range(count):
         rng = np.random.default_rng([0, zlib.crc32(name.encode()), i])
         canonical = scene.make_episode(rng, int(rng.integers(18, 27)))
-        canonical = _AsStored(**vars(canonical), declared=writer.motion, width=width)
         raw = samples.make_raw_episode(
             name, spec, writer, canonical, rng, split="train", index=i, render=False, flat=True
         )

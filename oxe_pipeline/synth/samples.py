@@ -166,6 +166,10 @@ def _write_standardized_parts(
         width = e.width(writer.widths) or 7
         value = np.zeros((canonical.length, width))
         src = canonical.proprio()
+        if std.motion is not None and std.motion.columns():
+            # the pose laid out as the datasheet says its proprio holds it (a quaternion, a
+            # rotation vector, a closed-polarity gripper), so the sample reads like the real data
+            src = std.motion.proprio_of(src, width)
         value[:, : min(width, src.shape[1])] = src[:, :width]
         e.invert(value, writer)
     sources = {
