@@ -256,6 +256,9 @@ def test_a_data_dir_in_a_gcs_bucket_gives_the_local_files(data_dir, reference):
         again = qa.run_qa(f"{url}/data", progress=False, runner="DirectRunner")
         assert [d["reused"] for d in again["datasets"]] == [True, True, True]
         assert again["total"] == summary["total"]
+        # the summary's plots went to the bucket, not into a local folder named "gs:"
+        assert files.exists(summary["summary_plot"]) and files.exists(summary["motion_plot"])
+        assert not os.path.exists(os.path.join(os.getcwd(), "gs:"))
 
 
 # ------------------------------------------------------------------------- near duplicates

@@ -4,7 +4,6 @@ written atomically like every other file."""
 from __future__ import annotations
 
 import io
-import os
 
 from oxe_pipeline.core import files
 
@@ -21,7 +20,7 @@ def pyplot():
 
 def save_figure(fig, path: str, dpi: int = 110) -> str:
     """Render ``fig`` as PNG into ``path`` (atomically; folders created), close it; returns path."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    files.makedirs(files.dirname(path) or ".")  # a URL's folder is no local folder
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
     pyplot().close(fig)
