@@ -28,7 +28,9 @@ from standardizers.user_spec import load_spec_file
     "--src",
     required=True,
     type=click.Path(),
-    help="Raw TFDS dataset directory (holds dataset_info.json).",
+    help="Raw TFDS dataset directory (holds dataset_info.json), local or gs:// / s3://; or a "
+    "LeRobot v3.0 / v2.1 dataset directory, or a LeRobot hub repo id (ORG/NAME) already in the "
+    "local Hugging Face cache, read through a spec file (docs/lerobot.md).",
 )
 @click.option(
     "--out",
