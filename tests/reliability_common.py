@@ -44,8 +44,13 @@ def assert_clean_failure(out, tmp_path, src, before, *, episode=None, field=None
     assert tree_digest(src) == before, "the source was modified"
 
 
+def convert_args(src, out, *extra) -> list[str]:
+    """The arguments of ``oxe convert`` of the bridge source ``src`` into ``out``, no progress bar."""
+    return ["convert", BRIDGE, "--src", str(src), "--out", str(out), "--no-progress", *extra]
+
+
 def convert_cli(src, out, *extra):
-    return oxe("convert", BRIDGE, "--src", src, "--out", out, "--no-progress", *extra)
+    return oxe(*convert_args(src, out, *extra))
 
 
 def make_source(tmp_path, mutate=None, name=BRIDGE, episodes=4, length=(8, 10)):

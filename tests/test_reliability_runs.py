@@ -16,6 +16,7 @@ from oxe_cli import OXE, oxe
 from reliability_common import (
     BRIDGE,
     assert_nothing_published,
+    convert_args,
     convert_cli,
     make_source,
     tree_digest,
@@ -63,18 +64,7 @@ def test_two_writers_at_once(tmp_path):
         BRIDGE, str(tmp_path / "raw"), episodes={"train": 12}, length=(30, 40)
     )
     first = subprocess.Popen(
-        [
-            *OXE,
-            "convert",
-            BRIDGE,
-            "--src",
-            src,
-            "--out",
-            str(tmp_path / "out"),
-            "--no-progress",
-            "--episodes-per-shard",
-            "1",
-        ],
+        [*OXE, *convert_args(src, tmp_path / "out", "--episodes-per-shard", "1")],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -108,18 +98,7 @@ def test_full_disk(tmp_path):
     src = make_source(tmp_path)
     before = tree_digest(src)
     out = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            FULL_DISK,
-            "convert",
-            BRIDGE,
-            "--src",
-            src,
-            "--out",
-            str(tmp_path / "out"),
-            "--no-progress",
-        ],
+        [sys.executable, "-c", FULL_DISK, *convert_args(src, tmp_path / "out")],
         capture_output=True,
         text=True,
     )
@@ -148,18 +127,7 @@ def test_killed_conversion_resumes_to_identical_output(tmp_path):
         convert.ConvertOptions(progress=False, episodes_per_shard=1),
     )
     out = str(tmp_path / "out")
-    cmd = [
-        *OXE,
-        "convert",
-        BRIDGE,
-        "--src",
-        src,
-        "--out",
-        out,
-        "--no-progress",
-        "--episodes-per-shard",
-        "1",
-    ]
+    cmd = [*OXE, *convert_args(src, out, "--episodes-per-shard", "1")]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     staging_dir = os.path.join(out, BRIDGE, ".1.0.0.incomplete")
     deadline = time.time() + 120
