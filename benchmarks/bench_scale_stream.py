@@ -4,8 +4,8 @@ and the old replay, start-up and samples/s against a 1-dataset mixture, RSS and 
 a long run.
 
 Every figure comes with a baseline measured in the same run; each configuration runs in its own
-process (``python -m benchmarks.bench_scale_stream worker ...``), so its memory and files are
-its own. Generated data is cached in bench_out/scale_stream/, and so is the state at 320k
+process (``python -m benchmarks.scale_stream_worker ...``), so its memory and files are its
+own. Generated data is cached in bench_out/scale_stream/, and so is the state at 320k
 samples with the 3 batches an uninterrupted stream gives after it (``_deep_state``: streaming
 there takes minutes), kept while the manifest without its date and paths, the depth and every
 project source file that run loaded are the same (else it is made again).
@@ -13,16 +13,14 @@ project source file that run loaded are the same (else it is made again).
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import os
 import statistics
-import subprocess
-import sys
 import time
 
 from benchmarks.common import BENCH_DIR
+from benchmarks.scale_stream_worker import batch_digest, run_worker
 from oxe_pipeline.stream.episodes import OPEN_FILES
 
 SCALE_DIR = os.path.join(BENCH_DIR, "scale_stream")
@@ -37,7 +35,6 @@ LONG_BATCHES = 8_000  # the 25-dataset long run (RSS, open files, samples/s)
 ONE_BATCHES = LONG_BATCHES  # the 1-dataset run
 ROUNDS = 3  # start-up runs, alternating 25 and 1 datasets, resumed and fresh
 ONE_DATASET = "bridge_dataset"
-ROLES = ("primary", "wrist")
 
 
 # ----------------------------------------------------------------------------------- data
@@ -92,40 +89,6 @@ def _manifest(data_dir: str, names: list[tuple[str, float]], label: str) -> str:
     return out
 
 
-# -------------------------------------------------------------------------------- workers
-
-
-def _digest(batch: dict) -> str:
-    h = hashlib.sha256()
-    for k in sorted(batch):
-        v = batch[k]
-        h.update(k.encode())
-        h.update(v.astype(str).tobytes() if v.dtype == object else v.tobytes())
-    return h.hexdigest()
-
-
-def _fds(under: str) -> tuple[int, int]:
-    """(open file descriptors of this process, those on files under ``under``)."""
-    total = shard = 0
-    for fd in os.listdir("/proc/self/fd"):
-        try:
-            target = os.readlink(f"/proc/self/fd/{fd}")
-        except OSError:
-            continue
-        total += 1
-        shard += target.startswith(under)
-    return total, shard
-
-
-def _sources() -> list[str]:
-    """The project's source files this process has loaded (what its batches depend on)."""
-    from oxe_pipeline.core import paths
-
-    files = {getattr(mod, "__file__", None) or "" for mod in list(sys.modules.values())}
-    rel = (os.path.relpath(f, paths.REPO_ROOT) for f in files if f.endswith(".py"))
-    return sorted(r for r in rel if not r.startswith(("..", "benchmarks")))
-
-
 def _code(sources: list[str]) -> str:
     from oxe_pipeline.core import paths
 
@@ -134,112 +97,6 @@ def _code(sources: list[str]) -> str:
         with open(os.path.join(paths.REPO_ROOT, rel), "rb") as f:
             h.update(rel.encode() + b"\0" + f.read())
     return h.hexdigest()
-
-
-def _work_long(m: dict, args) -> dict:
-    """Stream ``args.batches`` batches: RSS and open files every 100; at ``args.state_at``
-    consumed batches, the stream's state (written to ``args.out``) and the next batches' digests."""
-    from oxe_pipeline.core import resources
-    from oxe_pipeline.stream import Stream
-
-    data_dir = os.path.realpath(os.path.dirname(os.path.dirname(m["datasets"][0]["path"])))
-    t0 = time.perf_counter()
-    series, after, t_state, images = [], [], 0.0, 0
-    masks = [f"{part}/pad_mask_dict/image_{r}" for part in ("observation", "task") for r in ROLES]
-    with Stream(m) as s:
-        next(s)
-        first = time.perf_counter() - t0
-        t1 = time.perf_counter()
-        for i in range(1, args.batches):
-            if i == args.state_at:
-                t = time.perf_counter()
-                state = s.state()
-                t_state = time.perf_counter() - t
-                with open(args.out, "w") as f:
-                    json.dump(state, f)
-            b = next(s)
-            images += sum(int(b[k].sum()) for k in masks if k in b)
-            if args.state_at <= i < args.state_at + 3:
-                after.append(_digest(b))
-            if i % 100 == 0:
-                series.append([i, resources.process_rss_mb(), *_fds(data_dir)])
-        dt = time.perf_counter() - t1
-        opened = s.source.files.opened
-    return {
-        "first_batch_s": first,
-        "samples_per_s": (args.batches - 1) * BATCH / dt,
-        "images_per_sample": images / ((args.batches - 1) * BATCH),
-        "series": series,
-        "after_state": after,
-        "state_s": t_state,
-        "shards_opened": opened,
-        "peak_rss_mb": resources.peak_rss_mb(),
-        "sources": _sources(),
-    }
-
-
-def _work_first(m: dict, args) -> dict:
-    """Time to the first batch: fresh, restored from a state file, or replayed to its position."""
-    from oxe_pipeline.stream import Stream
-
-    t0 = time.perf_counter()
-    resume = None
-    if args.state:
-        with open(args.state) as f:
-            resume = json.load(f)
-        if args.replay:  # what an old checkpoint holds: the position only
-            resume = {k: v for k, v in resume.items() if k != "source"}
-    with Stream(m, resume=resume) as s:
-        t_open = time.perf_counter() - t0
-        batches = [next(s) for _ in range(3)]
-        first = time.perf_counter() - t0
-        replayed = s.replayed
-    return {
-        "open_s": t_open,
-        "first_batch_s": first,
-        "digests": [_digest(b) for b in batches],
-        "replayed": replayed,
-    }
-
-
-def worker(argv: list[str]) -> None:
-    p = argparse.ArgumentParser()
-    p.add_argument("mode", choices=["long", "first"])
-    p.add_argument("manifest")
-    p.add_argument("--batches", type=int, default=0)
-    p.add_argument("--state-at", type=int, default=-1)
-    p.add_argument("--out", default="")
-    p.add_argument("--state", default="")
-    p.add_argument("--replay", action="store_true")
-    args = p.parse_args(argv)
-    import tensorflow_datasets  # noqa: F401 (its one-time import is no part of the figures)
-
-    from oxe_pipeline.stream import manifest
-
-    t0 = time.perf_counter()
-    m = manifest.load_manifest(args.manifest)  # checks every dataset's fingerprint
-    load_s = time.perf_counter() - t0
-    out = (_work_long if args.mode == "long" else _work_first)(m, args)
-    print(json.dumps({"load_manifest_s": load_s, **out}))
-
-
-def _run_worker(*args: str) -> dict:
-    out = subprocess.run(
-        [sys.executable, "-m", "benchmarks.bench_scale_stream", "worker", *args],
-        capture_output=True,
-        text=True,
-        env=dict(os.environ, PYTHONWARNINGS="ignore"),
-    )
-    if out.returncode != 0:
-        raise RuntimeError(f"worker {args} failed:\n{out.stderr[-3000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
-
-
-if __name__ == "__main__" and sys.argv[1:2] == ["worker"]:
-    worker(sys.argv[2:])
-
-
-# ------------------------------------------------------------------------------ the bench
 
 
 def _deep_key(m25: str) -> str:
@@ -256,7 +113,7 @@ def _deep_key(m25: str) -> str:
     for d in m["datasets"]:  # where the data lies is not what it is (its fingerprint)
         d.pop("path", None)
     text = json.dumps([m, DEEP_BATCHES, BATCH, np.__version__, cv2.__version__], sort_keys=True)
-    return hashlib.sha256((text + inspect.getsource(_digest)).encode()).hexdigest()
+    return hashlib.sha256((text + inspect.getsource(batch_digest)).encode()).hexdigest()
 
 
 def _deep_state(m25: str) -> tuple[str, dict]:
@@ -278,7 +135,7 @@ def _deep_state(m25: str) -> tuple[str, dict]:
     for stale in (p for p in os.listdir(SCALE_DIR) if p.startswith(os.path.basename(prefix))):
         os.remove(os.path.join(SCALE_DIR, stale))
     t0 = time.perf_counter()
-    deep = _run_worker(
+    deep = run_worker(
         "long", m25, "--batches", str(DEEP_BATCHES + 3), "--state-at", str(DEEP_BATCHES),
         "--out", state_file,
     )  # fmt: skip
@@ -319,23 +176,23 @@ def run():
         f"{time.perf_counter() - t0:.0f} s); shuffle buffer {BUFFER}, batch {BATCH}"
     )
     state_file = os.path.join(SCALE_DIR, "state.json")
-    long = _run_worker(
+    long = run_worker(
         "long", m25, "--batches", str(LONG_BATCHES), "--state-at", str(DEPTH_BATCHES),
         "--out", state_file,
     )  # fmt: skip
-    one = _run_worker("long", m1, "--batches", str(ONE_BATCHES))
+    one = run_worker("long", m1, "--batches", str(ONE_BATCHES))
     deep_file, deep = _deep_state(m25)
     states = {DEPTH_BATCHES: (state_file, long), DEEP_BATCHES: (deep_file, deep)}
     runs = {k: [] for k in ("fresh25", "fresh1")}
     runs.update({(k, n): [] for k in ("restored", "replayed") for n in states})
     for _ in range(ROUNDS):  # alternating, so a slow spell of the shared machine hits all
-        runs["fresh25"].append(_run_worker("first", m25))
-        runs["fresh1"].append(_run_worker("first", m1))
+        runs["fresh25"].append(run_worker("first", m25))
+        runs["fresh1"].append(run_worker("first", m1))
         for n, (path, _) in states.items():
-            runs["restored", n].append(_run_worker("first", m25, "--state", path))
+            runs["restored", n].append(run_worker("first", m25, "--state", path))
             done = runs["replayed", n]
             if not done or n != DEEP_BATCHES or done[0]["first_batch_s"] < REPLAY_ONCE_S:
-                done.append(_run_worker("first", m25, "--state", path, "--replay"))
+                done.append(run_worker("first", m25, "--state", path, "--replay"))
     for n, (path, made) in states.items():
         restored, replayed = runs["restored", n], runs["replayed", n]
         exact = all(r["digests"] == made["after_state"] for r in restored + replayed)
