@@ -288,8 +288,8 @@ def sampled_steps(num_steps: int) -> list[int]:
 def thumbnail(frame: Any) -> np.ndarray:
     """An encoded frame (JPEG/PNG bytes) or a decoded uint8 [H, W, 3] -> float32 [h, w]
     grayscale at THUMB_SIZE (area average). Raises image_codec.ImageDecodeError when it does
-    not decode."""
-    img = image_codec.decode(frame)
+    not decode. A JPEG is decoded at a reduced DCT scale (``image_codec.decode_small``)."""
+    img = image_codec.decode_small(frame, THUMB_SIZE)
     return image_codec.resize(img, THUMB_SIZE).astype(np.float32).mean(axis=-1)
 
 
@@ -402,7 +402,7 @@ def camera_findings(frames: Sequence[bytes], idle: np.ndarray, wrist: bool) -> C
     blank_group: dict[int, bool] = {}
     signature, thumbs = [], []
     for t in sampled_steps(n):
-        img = image_codec.decode(frames[t])
+        img = image_codec.decode_small(frames[t], THUMB_SIZE)  # thumbnails are all it feeds
         thumb = thumbnail(img)
         blank_group[int(group[t])] = is_blank(thumb)
         signature.append(frame_signature(img))
