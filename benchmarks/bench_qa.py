@@ -5,7 +5,7 @@ that reuses, the DirectRunner's cost, and Octo's 25-dataset soup on 64 workers o
   episodes a shard, and COPIES-1 copies of it under other names (every copy's episodes are
   exact duplicates of the first's, found across datasets): the whole data dir is checked.
 - floor: read every record, parse it and decode the frames QA decodes (the sampled steps of
-  every present camera, ``qa_checks.sampled_steps``), in a plain loop in one process.
+  every present camera, ``qa_frames.sampled_steps``), in a plain loop in one process.
 - checks alone: ``qa.check_shard`` over every shard in a plain loop (the per-episode checks of
   qa_episode, nothing of the run around them).
 - 1 worker: ``qa.run_qa`` in this process (the default); 2 workers: ``--workers 2`` (forked).
@@ -78,7 +78,7 @@ def floor(shards: list[tuple[str, object]]) -> tuple[int, int]:
     plain loop. Out: (steps, frames decoded)."""
     from oxe_pipeline.core import schema
     from oxe_pipeline.io import image_codec, rlds
-    from oxe_pipeline.stats import qa_checks
+    from oxe_pipeline.stats import qa_frames
 
     steps = decoded = 0
     parsers = {}
@@ -93,7 +93,7 @@ def floor(shards: list[tuple[str, object]]) -> tuple[int, int]:
                 if field not in ep["steps"] or not bool(flag):
                     continue
                 frames = ep["steps"][field]
-                for t in qa_checks.sampled_steps(len(frames)):
+                for t in qa_frames.sampled_steps(len(frames)):
                     image_codec.decode(frames[t])
                     decoded += 1
     return steps, decoded

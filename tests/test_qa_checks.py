@@ -13,6 +13,7 @@ from PIL import Image
 
 from oxe_pipeline.io import image_codec
 from oxe_pipeline.stats import qa_checks as checks
+from oxe_pipeline.stats import qa_frames
 
 SETTINGS = settings(max_examples=60, deadline=None)
 
@@ -124,10 +125,12 @@ def test_constant_frames_are_blank_and_pictures_are_not(h, w, level, encoding):
         Image.fromarray(img).save(buf, format="PNG")
         return buf.getvalue()
 
-    assert checks.is_blank(checks.thumbnail(enc(flat)))
-    assert not checks.is_blank(checks.thumbnail(enc(picture)))
-    assert checks.frame_signature(enc(picture)) == checks.frame_signature(enc(picture))
-    assert len(checks.frame_signature(enc(flat))) == checks.HASH_SIZE[0] * checks.HASH_SIZE[1] * 3
+    assert qa_frames.is_blank(qa_frames.thumbnail(enc(flat)))
+    assert not qa_frames.is_blank(qa_frames.thumbnail(enc(picture)))
+    assert qa_frames.frame_signature(enc(picture)) == qa_frames.frame_signature(enc(picture))
+    assert (
+        len(qa_frames.frame_signature(enc(flat))) == checks.HASH_SIZE[0] * checks.HASH_SIZE[1] * 3
+    )
 
 
 @SETTINGS
@@ -136,18 +139,18 @@ def test_frozen_runs_need_a_moving_robot(repeated, data):
     rep = np.array(repeated)
     rep[0] = False
     idle = np.array(data.draw(st.lists(st.booleans(), min_size=len(rep), max_size=len(rep))))
-    for s, e in checks.frozen_runs(rep, idle):
+    for s, e in qa_frames.frozen_runs(rep, idle):
         assert e - s >= checks.FROZEN_MIN_FRAMES
         assert (0 < s and e < len(rep)) or (s, e) == (0, len(rep))  # inside, or all of it
         assert rep[s + 1 : e].all() and not idle[s : e - 1].any()
-    assert checks.frozen_runs(rep, np.ones(len(rep), bool)) == []
+    assert qa_frames.frozen_runs(rep, np.ones(len(rep), bool)) == []
     moving = np.zeros(len(rep), bool)
     all_same = np.ones(len(rep), bool)
     all_same[0] = False
     want = [(0, len(rep))] if len(rep) >= checks.FROZEN_MIN_FRAMES else []
-    assert checks.frozen_runs(all_same, moving) == want
-    assert checks.frozen_throughout(all_same, moving) == want
-    assert checks.sampled_steps(len(rep))[-1] == len(rep) - 1
+    assert qa_frames.frozen_runs(all_same, moving) == want
+    assert qa_frames.frozen_throughout(all_same, moving) == want
+    assert qa_frames.sampled_steps(len(rep))[-1] == len(rep) - 1
 
 
 def test_camera_findings_blank_and_frozen_runs():
@@ -155,12 +158,14 @@ def test_camera_findings_blank_and_frozen_runs():
     pics = [image_codec.encode_jpeg(rng.integers(0, 255, (16, 16, 3), np.uint8)) for _ in range(12)]
     black = image_codec.encode_jpeg(np.zeros((16, 16, 3), np.uint8))
     frames = pics[:2] + [black] * 2 + pics[4:6] + [pics[6]] * 4 + pics[10:]
-    seen = checks.camera_findings(frames, np.zeros(12, bool), wrist=False)
+    seen = qa_frames.camera_findings(frames, np.zeros(12, bool), wrist=False)
     # two black frames between sampled steps 0 and 4, found through their repeat
     assert seen.blank_frames == 2 and seen.frozen_ranges == [(6, 10)] and seen.frozen_frames == 4
-    assert not checks.camera_findings(frames, np.ones(12, bool), wrist=False).frozen_frames
-    assert checks.camera_findings(frames, np.zeros(12, bool), wrist=True).frozen_frames == 0
-    assert checks.camera_findings([pics[0]] * 5, np.zeros(5, bool), wrist=True).frozen_frames == 5
+    assert not qa_frames.camera_findings(frames, np.ones(12, bool), wrist=False).frozen_frames
+    assert qa_frames.camera_findings(frames, np.zeros(12, bool), wrist=True).frozen_frames == 0
+    assert (
+        qa_frames.camera_findings([pics[0]] * 5, np.zeros(5, bool), wrist=True).frozen_frames == 5
+    )
 
 
 @SETTINGS
@@ -201,7 +206,7 @@ def test_stalled_runs_are_repeats_while_moving_anywhere(repeated, data):
         assert e - s >= checks.FROZEN_MIN_FRAMES and rep[s + 1 : e].all()
         assert not idle[s : e - 1].any()
     found = checks.stalled_runs(rep, idle)
-    assert all((r in found) for r in checks.frozen_runs(rep, idle))  # the camera's are a subset
+    assert all((r in found) for r in qa_frames.frozen_runs(rep, idle))  # the camera's are a subset
 
 
 @SETTINGS
@@ -220,10 +225,10 @@ def test_placeholders_in_any_wrapping_of_quotes_trailing_dots_and_spaces(word, l
 @given(st.integers(0, 2**31 - 1), st.floats(0.0, 255.0))
 def test_small_thumbs_are_block_means_in_gray_levels(seed, level):
     thumb = np.random.default_rng(seed).uniform(0.0, 255.0, checks.THUMB_SIZE).astype(np.float32)
-    small = checks.small_thumb(thumb)
+    small = qa_frames.small_thumb(thumb)
     assert small.shape == checks.NEAR_THUMB and small.dtype == np.uint8
     h, w = checks.NEAR_THUMB
     means = thumb.reshape(h, thumb.shape[0] // h, w, thumb.shape[1] // w).mean(axis=(1, 3))
     assert np.abs(small.astype(np.float64) - means).max() <= 0.5 + 1e-4
-    flat = checks.small_thumb(np.full(checks.THUMB_SIZE, level, np.float32))
+    flat = qa_frames.small_thumb(np.full(checks.THUMB_SIZE, level, np.float32))
     assert (flat == np.clip(np.rint(level), 0, 255)).all()

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from oxe_pipeline.core import schema
 from oxe_pipeline.io import image_codec
 from oxe_pipeline.stats import qa_checks as checks
-from oxe_pipeline.stats import qa_near
+from oxe_pipeline.stats import qa_frames, qa_near
 from oxe_pipeline.stats.qa_episode import check_episode, near_duplicates
 from oxe_pipeline.synth import defect_edits, scene
 
@@ -126,7 +126,7 @@ def test_check_episode_signs_any_valid_episode(action, cameras, side, seed):
     record, arrays = check_episode({"steps": steps, "episode_metadata": meta}, "ds", "val", 2, None)
     steps_, width, _, _, frames_ = qa_near.parse(record.signature)
     assert (steps_, width) == action.shape and len(frames_) == (
-        min(6, len(checks.sampled_steps(t))) if cameras else 0
+        min(6, len(qa_frames.sampled_steps(t))) if cameras else 0
     )
     assert near_duplicates(record.signature, record.signature)
     assert arrays.action.dtype == np.float32 and arrays.action.shape == action.shape

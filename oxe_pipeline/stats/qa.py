@@ -22,7 +22,7 @@ the folder name of DATA_DIR/NAME/VERSION, FP ``dataset_fingerprint(path)[0]``. D
 found within and across the datasets of one run by grouping (``qa_groups``): the first
 occurrence in (NAME, split, index) order, splits by name, is kept and the later ones point at
 it; near duplicates likewise, verified pairwise. Images are decoded only for the sampled frames
-(``qa_checks.sampled_steps``) and runs of repeated frames.
+(``qa_frames.sampled_steps``) and runs of repeated frames.
 
 The run's steps (``qa_steps``) run in this process (shards on forked workers with
 ``workers``), or as an Apache Beam pipeline (``qa_pipeline``) on any runner with ``runner``:

@@ -14,7 +14,7 @@ from oxe_pipeline.core import schema
 from oxe_pipeline.core.errors import EpisodeError
 from oxe_pipeline.io import image_codec
 from oxe_pipeline.stats import qa_checks as checks
-from oxe_pipeline.stats import qa_near
+from oxe_pipeline.stats import qa_frames, qa_near
 from oxe_pipeline.stats.qa_dataset import FINDINGS_KEY, dataset_pass
 from oxe_pipeline.stats.qa_flags import (  # re-exported: the flags are part of qa's contract
     DATASET_FLAGS,
@@ -176,7 +176,7 @@ def _cameras(record: EpisodeQA, name: str, steps, meta, still, key) -> np.ndarra
         if field not in steps or not bool(meta.get(schema.image_flag_path(role), present)):
             continue  # a padded or missing camera is not a defect
         try:
-            seen = checks.camera_findings(list(steps[field]), still, wrist=role == "wrist")
+            seen = qa_frames.camera_findings(list(steps[field]), still, wrist=role == "wrist")
         except image_codec.ImageDecodeError as exc:
             raise _where(name, record.split, record.index, field, str(exc)) from None
         record.blank_frames += seen.blank_frames
