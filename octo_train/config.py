@@ -135,3 +135,6 @@ class TrainConfig:
 # --reference-steps 300 --proxy-steps 150` is the quick setting.
 LEARN_MODEL = "octo-mini"
 LEARN_STEPS = (800, 800)
+# and the (h, w) every camera is decoded at most while it learns (`--image-size full`: the
+# manifest's sizes); docs/mix_learn.md measures the weights against those learned at 256x256
+LEARN_IMAGE_SIZE = (64, 64)

@@ -68,7 +68,8 @@ def test_random_actions_get_less_than_half_their_weight_deterministically(bad_mi
 
     mix, data_dir, base = bad_mixture
     out = str(base / "learned.toml")
-    first = mix_learn.run_learn(mix, data_dir, out, CFG)
+    seen = []  # what the progress callback is told: (phase, step, total, loss, weights)
+    first = mix_learn.run_learn(mix, data_dir, out, CFG, progress=lambda *a: seen.append(a))
     shares = {d["name"]: d for d in first["datasets"]}
     assert shares[BAD]["learned"] < 0.5 * shares[BAD]["initial"], shares
     assert min(shares.values(), key=lambda d: d["ratio"])["name"] == BAD  # it loses the most
@@ -81,6 +82,18 @@ def test_random_actions_get_less_than_half_their_weight_deterministically(bad_mi
     assert side["config"]["seed"] == 0 and side["config"]["model"] == "dummy"
     assert len(side["history"]) == CFG.proxy_steps and set(side["fingerprints"]) == set(NAMES)
     assert os.path.getsize(base / "learned.png") > 1000
+    # progress: every step of each phase in order, its loss, the weights of that moment
+    phases = [(p, step, total) for p, step, total, _, _ in seen]
+    assert phases == [("reference", i + 1, 80) for i in range(80)] + [
+        ("proxy", i + 1, 50) for i in range(50)
+    ]
+    assert [a[3] for a in seen] == side["reference_loss"] + side["proxy_loss"]
+    assert all(list(a[4]) == list(NAMES) for a in seen)
+    assert [list(a[4].values()) for a in seen[80:]] == side["history"]
+    assert list(seen[0][4].values()) == side["initial"]  # the reference run: initial weights
+    # the stored 32x32 / 16x16 images are under the default 64x64: learned as they are
+    assert first["image_sizes"] == {"primary": [32, 32], "wrist": [16, 16]}
+    assert side["config"]["image_size"] == [64, 64] and first["devices"] == 1
     again = mix_learn.run_learn(mix, data_dir, str(base / "again.toml"), CFG)
     assert [d["learned"] for d in again["datasets"]] == [d["learned"] for d in first["datasets"]]
     assert (base / "again.toml").read_text().split("[[datasets]]")[1:] == open(out).read().split(
@@ -94,11 +107,18 @@ def test_mix_learn_cli_and_inspect_show_the_learned_shares(bad_mixture):
     mix, data_dir, base = bad_mixture
     out = str(base / "cli.toml")
     args = ["mix", "learn", mix, "--data-dir", data_dir, "--out", out, "--model", "dummy"]
-    args += ["--reference-steps", "5", "--proxy-steps", "5", "--text-encoder", "hash", "--json"]
-    r = CliRunner().invoke(main, args, catch_exceptions=False)
+    args += ["--reference-steps", "5", "--proxy-steps", "4", "--text-encoder", "hash", "--json"]
+    r = CliRunner().invoke(main, [*args, "--image-size", "16"], catch_exceptions=False)
     assert r.exit_code == 0, r.output
-    summary = json.loads(r.output[r.output.index("{") :])
+    summary = json.loads(r.stdout)  # stdout holds the JSON alone; the progress is on stderr
     assert {d["name"] for d in summary["datasets"]} == set(NAMES)
+    assert summary["image_sizes"] == {"primary": [16, 16], "wrist": [16, 16]}
+    # a bar per phase: its steps, the loss and the current weights
+    assert "mix learn: reference" in r.stderr and "mix learn: proxy" in r.stderr
+    assert "5/5" in r.stderr and "4/4" in r.stderr and "loss " in r.stderr
+    assert "bridge_datas " in r.stderr and "taco_play " in r.stderr and "%" in r.stderr
+    with open(base / "cli.json") as f:
+        assert json.load(f)["config"]["image_sizes"] == summary["image_sizes"]
     assert sum(d["learned"] for d in summary["datasets"]) == pytest.approx(1.0, abs=1e-5)
     r = CliRunner().invoke(
         main,
@@ -153,6 +173,19 @@ def test_domain_excess_keeps_absent_domains():
     assert noisy[0] == 0.0  # noise around the reference earns no excess
 
 
+def test_learning_image_size_caps_each_streamed_camera():
+    man = {"stream": {"image_sizes": {"primary": [256, 320], "wrist": [32, 32]}, "seed": 3}}
+    small = remix.at_image_size(man, (64, 64))
+    assert small["stream"] == {"image_sizes": {"primary": [64, 64], "wrist": [32, 32]}, "seed": 3}
+    assert man["stream"]["image_sizes"]["primary"] == [256, 320]  # the manifest is left as is
+    off = {"stream": {"image_sizes": {"primary": [128, 128], "wrist": "off"}}}
+    assert remix.at_image_size(off, (64, 48))["stream"]["image_sizes"] == {
+        "primary": [64, 48],
+        "wrist": "off",
+    }
+    assert remix.at_image_size(man, None) is man  # full: the manifest's own sizes
+
+
 def test_the_defaults_are_the_settings_shown_to_give_good_weights():
     """`oxe mix learn` with no flags learns with the demo's settings (octo-mini, 800 + 800),
     not the quick dummy model that starved a good dataset there."""
@@ -169,3 +202,4 @@ def test_the_defaults_are_the_settings_shown_to_give_good_weights():
     assert cfg.model != "dummy"
     text = CliRunner().invoke(main, ["mix", "learn", "--help"]).output
     assert "[default: octo-mini]" in text and "[default: 800; x>=1]" in text
+    assert cfg.image_size == (64, 64) and "[default: 64x64]" in text

@@ -3,13 +3,16 @@
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import click
 
-from octo_train.config import LEARN_MODEL, LEARN_STEPS
+from octo_train import parallel
+from octo_train.config import LEARN_IMAGE_SIZE, LEARN_MODEL, LEARN_STEPS
 from oxe_pipeline.app import mix_learn
-from oxe_pipeline.app.cli_options import ALLOCATOR_NOTE, echo_json, parse_overrides
+from oxe_pipeline.app.cli_options import ALLOCATOR_NOTE, echo_json, parse_overrides, parse_size
+from oxe_pipeline.app.cli_train import train as train_cmd
 from oxe_pipeline.stream import manifest as M
 from oxe_pipeline.stream import report as stream_report
 
@@ -100,42 +103,80 @@ def mix_build(mixture, data_dir, out_path, overrides, allow_missing, as_json):
     "--smoothing", type=float, default=1e-3, show_default=True, help="Toward the initial weights."
 )
 @click.option("--text-encoder", default="use", show_default=True, help="use, t5 or hash.")
+@click.option(
+    "--image-size",
+    default="x".join(map(str, LEARN_IMAGE_SIZE)),
+    show_default=True,
+    help="Learn with every camera decoded at most N or HxW (a smaller one as it is); full: at "
+    "the mixture's stream sizes, as `oxe train` would.",
+)
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Stream setting.")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable summary.")
-def mix_learn_cmd(mixture, data_dir, out_path, overrides, as_json, **options):
-    """Learn MIXTURE's weights (Re-Mix: DoReMi group DRO over its datasets) on DATA_DIR."""
+def mix_learn_cmd(mixture, data_dir, out_path, overrides, as_json, image_size, **options):
+    """Learn MIXTURE's weights (Re-Mix: DoReMi group DRO over its datasets) on DATA_DIR, over
+    every device (each batch split over them; with --coordinator/--num-processes/--process-id,
+    every process); progress on stderr, per phase: step, loss and the current weights."""
     from octo_train.remix import RemixConfig  # lazily: octo_train loads JAX
 
-    cfg = RemixConfig(**options)
-    bar = _LearnBar(cfg.reference_steps + cfg.proxy_steps, enabled=not as_json)
-    with bar:
-        s = mix_learn.run_learn(mixture, data_dir, out_path, cfg, parse_overrides(overrides), bar)
+    pcfg = parallel.ParallelConfig(**{k: options.pop(k) for k in _PARALLEL_KEYS})
+    size = None if image_size.strip().lower() == "full" else parse_size(image_size)
+    cfg = RemixConfig(**options, image_size=size)
+    topo = parallel.initialize(pcfg.coordinator, pcfg.num_processes, pcfg.process_id)
+    steps = {"reference": cfg.reference_steps, "proxy": cfg.proxy_steps}
+    with _LearnBar(steps, enabled=topo.process_index == 0) as bar:
+        s = mix_learn.run_learn(
+            mixture, data_dir, out_path, cfg, parse_overrides(overrides), bar, pcfg
+        )
     if as_json:
         echo_json(s)
     else:
         click.echo(mix_learn.format_summary(s))
 
 
-class _LearnBar:
-    """A tqdm bar over both runs' steps, with the current run and loss."""
+_PARALLEL_KEYS = ("coordinator", "num_processes", "process_id", "shard_params")
+# oxe train's own options for these, so both verbs take and explain them alike
+mix_learn_cmd.params += [p for p in train_cmd.params if p.name in _PARALLEL_KEYS]
 
-    def __init__(self, total: int, enabled: bool):
-        self.total, self.enabled, self.bar, self.done = total, enabled, None, 0
+
+class _LearnBar:
+    """Progress on stderr, a tqdm bar per phase (the reference run, then the proxy run) with
+    its step, the loss and the current weights (the initial ones through the reference run)."""
+
+    def __init__(self, steps: dict[str, int], enabled: bool):
+        self.steps, self.enabled, self.bar, self.phase = steps, enabled, None, None
 
     def __enter__(self):
-        if self.enabled:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=self.total, unit="step", desc="mix learn")
+        self._open("reference")
         return self
 
     def __exit__(self, *exc):
+        self._close()
+
+    def _open(self, phase: str) -> None:
+        self._close()
+        self.phase = phase
+        if self.enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(
+                total=self.steps[phase],
+                unit="step",
+                desc=f"mix learn: {phase}",
+                file=sys.stderr,
+                dynamic_ncols=True,
+            )
+
+    def _close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+            self.bar = None
 
-    def __call__(self, run: str, step: int, total: int, loss: float) -> None:
+    def __call__(self, phase: str, step: int, total: int, loss: float, weights) -> None:
+        if phase != self.phase:
+            self._open(phase)
         if self.bar is not None:
-            self.bar.set_postfix_str(f"{run} {step}/{total} loss {loss:.3f}")
+            shares = " ".join(f"{n[:12]} {w:.1%}" for n, w in weights.items())
+            self.bar.set_postfix_str(f"loss {loss:.3f} | {shares}", refresh=False)
             self.bar.update(1)
 
 

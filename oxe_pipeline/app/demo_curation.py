@@ -104,6 +104,7 @@ def learn(run: DemoRun, stream: dict[str, Any]) -> None:
         proxy_steps=proxy_steps,
         batch_size=run.batch_size,
         seed=0,
+        image_size=None,  # at the demo's stream sizes (run.size), whatever mix learn's default
     )
     out = os.path.join(run.out_dir, "learned_mixture.toml")
     s = mix_learn.run_learn(filtered, run.dir("std"), out, cfg, stream)

@@ -9,6 +9,10 @@ initial ones), ``octo_train.remix`` learns the weights, and three files are writ
     LEARNED.json        where they came from: the algorithm, steps, seeds, model, the initial
                         manifest's datasets and fingerprints, the weights after every step
     LEARNED.png         the weights over the proxy run, each dataset against its initial share
+
+(and LEARNED.manifest.json, the initial manifest). It runs over every device of every process,
+as ``oxe train``, and decodes the images at most 64x64 unless told otherwise (``octo_train.remix``
+says why; docs/mix_learn.md measures it).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import numpy as np
 
 from mixtures import Mixture, MixtureEntry, load_mixture
 from mixtures.mixture import mixture_to_toml
+from octo_train import parallel
 from oxe_pipeline.core import figures, files
 from oxe_pipeline.stream import manifest as M
 
@@ -48,24 +53,40 @@ def run_learn(
     cfg,
     stream: dict[str, Any] | None = None,
     progress=None,
+    parallel_cfg=None,
 ) -> dict[str, Any]:
     """Learn the weights of ``mixture`` on ``data_dir`` with ``cfg`` (an octo_train.remix
-    RemixConfig) and write LEARNED.toml/.json/.png next to ``out_path`` -> the summary."""
+    RemixConfig) over every device, and every process of a multi-process run (``parallel_cfg``,
+    an octo_train.parallel ParallelConfig), and write LEARNED.toml/.json/.png next to
+    ``out_path`` (process 0 writes) -> the summary, the same on every process."""
     from octo_train import remix  # lazily: it loads JAX and Flax
 
+    pcfg = parallel_cfg or parallel.ParallelConfig()
+    topo = parallel.initialize(pcfg.coordinator, pcfg.num_processes, pcfg.process_id)
     base = load_mixture(mixture)
     man = M.build_manifest(mixture, data_dir, stream)
     stem = os.path.splitext(out_path)[0]
     manifest_path = f"{stem}.manifest.json"
+    result = remix.learn_weights(man, cfg, progress, pcfg)
+    s = summary(result, out_path, stem)
+    if topo.process_index == 0:
+        _write_outputs(base, man, result, s, data_dir, manifest_path)
+    parallel.barrier("mix learn written")  # every process returns once the files are there
+    return s
+
+
+def _write_outputs(base: Mixture, man, result, s: dict[str, Any], data_dir, manifest_path):
+    """The initial manifest, the learned mixture file, its sidecar JSON and the plot."""
+    cfg, stem = result.config, os.path.splitext(s["mixture_file"])[0]
     M.write_manifest(man, manifest_path)
-    result = remix.learn_weights(man, cfg, progress)
     note = (
-        f"Re-Mix (DoReMi group DRO) weights learned by oxe mix learn: {cfg.model}, "
-        f"reference {cfg.reference_steps} + proxy {cfg.proxy_steps} steps, batch "
-        f"{cfg.batch_size}, seed {cfg.seed}; details in {os.path.basename(stem)}.json"
+        f"Re-Mix (DoReMi group DRO) weights learned by oxe mix learn: {cfg['model']}, "
+        f"reference {cfg['reference_steps']} + proxy {cfg['proxy_steps']} steps, batch "
+        f"{cfg['batch_size']}, seed {cfg['seed']}, images {sizes_text(s['image_sizes'])}; "
+        f"details in {os.path.basename(stem)}.json"
     )
     learned = learned_mixture(base, result.names, result.learned, note)
-    files.write_bytes_atomically(out_path, mixture_to_toml(learned).encode())
+    files.write_bytes_atomically(s["mixture_file"], mixture_to_toml(learned).encode())
     sidecar = {
         **result.as_json(),
         "mixture": base.name,
@@ -73,13 +94,18 @@ def run_learn(
         "manifest": manifest_path,
         "fingerprints": {d["name"]: d["fingerprint"] for d in man["datasets"]},
     }
-    files.write_json_atomically(f"{stem}.json", sidecar)
-    plot_weights(result.names, result.initial, result.history, f"{stem}.png")
-    return summary(result, out_path, stem)
+    files.write_json_atomically(s["details"], sidecar)
+    plot_weights(result.names, result.initial, result.history, s["plot"])
+
+
+def sizes_text(sizes: dict[str, Any]) -> str:
+    """Camera role -> [h, w] or "off" -> e.g. "primary 64x64, wrist 32x32"."""
+    return ", ".join(f"{role} {v[0]}x{v[1]}" for role, v in sizes.items() if not isinstance(v, str))
 
 
 def summary(result, out_path: str, stem: str) -> dict[str, Any]:
-    """The run's summary: per dataset its initial and learned share and their ratio."""
+    """The run's summary: per dataset its initial and learned share and their ratio, the image
+    sizes it learned at and the devices it ran on."""
     return {
         "mixture_file": out_path,
         "details": f"{stem}.json",
@@ -89,6 +115,9 @@ def summary(result, out_path: str, stem: str) -> dict[str, Any]:
             for n, i, w in zip(result.names, result.initial, result.learned, strict=True)
         ],
         "seconds": result.seconds,
+        "image_sizes": result.config["image_sizes"],
+        "devices": result.layout.get("devices"),
+        "processes": result.layout.get("processes"),
     }
 
 
@@ -102,7 +131,8 @@ def format_summary(s: dict[str, Any]) -> str:
     sec = s["seconds"]
     lines.append(
         f"wrote {s['mixture_file']} ({s['details']}, {s['plot']}); reference "
-        f"{sec['reference']:.0f} s, proxy {sec['proxy']:.0f} s"
+        f"{sec['reference']:.0f} s, proxy {sec['proxy']:.0f} s; images "
+        f"{sizes_text(s['image_sizes'])}; {s['devices']} device(s), {s['processes']} process(es)"
     )
     return "\n".join(lines)
 
