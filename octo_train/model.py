@@ -146,7 +146,9 @@ class Octo(nn.Module):
         self.layout = token_layout(spec, cfg)
         self.mask_rules = structural_mask(self.layout)  # the block rules, built once per trace
         self.language_proj = nn.Dense(d * cfg.language_tokens, name="language_tokenizer")
-        stem = lambda name: ConvStem(cfg.stem_channels, d, dtype, dot, name=name)  # noqa: E731
+        stem = lambda name: ConvStem(  # noqa: E731
+            cfg.stem_channels, d, dtype, dot, self.platform, name=name
+        )
         self.obs_stems = {role: stem(f"obs_{role}_tokenizer") for role, _ in spec.cameras}
         if not self.early:
             self.goal_stems = {role: stem(f"goal_{role}_tokenizer") for role, _ in spec.cameras}

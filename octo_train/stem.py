@@ -5,9 +5,10 @@ from __future__ import annotations
 from typing import Any
 
 import flax.linen as nn
-import jax
 import jax.numpy as jnp
 from jax import lax
+
+from octo_train.precision import on_accelerator
 
 
 def scale_image(img: jnp.ndarray) -> jnp.ndarray:
@@ -36,11 +37,14 @@ class StridedConv(nn.Module):
     with nn.Conv's parameters (kernel [3, 3, Cin, features], bias). On the CPU it runs as one
     matmul over ``strided_patches`` (XLA's CPU convolutions, the backward ones above all, run
     2-3x slower than the matmul of the same arithmetic), through ``dot_general`` when given (the
-    mixed-precision one of ``precision``); elsewhere as ``lax.conv_general_dilated``."""
+    mixed-precision one of ``precision``); elsewhere as ``lax.conv_general_dilated``. platform:
+    whose path to take ("gpu" forces the accelerator's on the CPU, as tests do; None: JAX's
+    backend, ``precision.on_accelerator``)."""
 
     features: int
     dtype: Any = jnp.float32
     dot_general: Any = None
+    platform: str | None = None
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
@@ -48,7 +52,7 @@ class StridedConv(nn.Module):
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (3, 3, c, self.features))
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
         x, kernel, bias = (t.astype(self.dtype) for t in (x, kernel, bias))
-        if jax.default_backend() != "cpu":
+        if on_accelerator(self.platform):
             y = lax.conv_general_dilated(
                 x, kernel, (2, 2), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
             )
@@ -61,18 +65,20 @@ class StridedConv(nn.Module):
 
 class ConvStem(nn.Module):
     """Image [B, H, W, C] -> patch tokens [B, (H/s)(W/s), width]: stride-2 3x3 convs with group
-    norm and ReLU (s = 2^len(channels)), then a linear projection to the model width."""
+    norm and ReLU (s = 2^len(channels)), then a linear projection to the model width.
+    platform: as ``StridedConv``'s."""
 
     channels: tuple[int, ...]
     width: int
     dtype: Any = jnp.float32
     dot_general: Any = None
+    platform: str | None = None
 
     @nn.compact
     def __call__(self, img: jnp.ndarray) -> jnp.ndarray:
         x = scale_image(img)
         for i, c in enumerate(self.channels):
-            x = StridedConv(c, self.dtype, self.dot_general, name=f"Conv_{i}")(x)
+            x = StridedConv(c, self.dtype, self.dot_general, self.platform, name=f"Conv_{i}")(x)
             x = nn.GroupNorm(num_groups=min(8, c))(x)
             x = nn.relu(x)
         x = nn.Dense(self.width, dtype=self.dtype, dot_general=self.dot_general)(x)

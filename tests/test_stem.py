@@ -29,6 +29,22 @@ def test_strided_conv_equals_flax_conv_on_every_size(h, w, c, seed):
     np.testing.assert_allclose(ours, want, rtol=1e-5, atol=1e-5)
 
 
+def test_the_accelerator_convolution_forced_on_the_cpu_equals_the_matmul_path():
+    """platform="gpu" takes lax.conv_general_dilated (the accelerator's path) on the CPU: the
+    same values and gradients as the CPU's matmul over patches, within float32 rounding."""
+    x = jax.random.normal(jax.random.PRNGKey(3), (2, 7, 8, 3))
+    params = StridedConv(4).init(jax.random.PRNGKey(1), x)
+
+    def run(platform):
+        conv = StridedConv(4, platform=platform)
+        return conv.apply(params, x), jax.grad(lambda p: jnp.sum(conv.apply(p, x) ** 2))(params)
+
+    (y_gpu, g_gpu), (y_cpu, g_cpu) = run("gpu"), run("cpu")
+    np.testing.assert_allclose(y_gpu, y_cpu, rtol=1e-5, atol=1e-5)
+    for a, b in zip(jax.tree.leaves(g_gpu), jax.tree.leaves(g_cpu), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+
+
 def test_strided_conv_gradients_equal_flax_conv():
     x = jax.random.normal(jax.random.PRNGKey(0), (2, 8, 6, 5))
     ref = nn.Conv(4, (3, 3), strides=(2, 2), padding="SAME")
