@@ -116,7 +116,7 @@ def test_mix_learn_cli_and_inspect_show_the_learned_shares(bad_mixture):
     # a bar per phase: its steps, the loss and the current weights
     assert "mix learn: reference" in r.stderr and "mix learn: proxy" in r.stderr
     assert "5/5" in r.stderr and "4/4" in r.stderr and "loss " in r.stderr
-    assert "bridge_datas " in r.stderr and "taco_play " in r.stderr and "%" in r.stderr
+    assert "bridge_dataset " in r.stderr and "taco_play " in r.stderr and "%" in r.stderr
     with open(base / "cli.json") as f:
         assert json.load(f)["config"]["image_sizes"] == summary["image_sizes"]
     assert sum(d["learned"] for d in summary["datasets"]) == pytest.approx(1.0, abs=1e-5)

@@ -72,6 +72,9 @@ def mix_build(mixture, data_dir, out_path, overrides, allow_missing, as_json):
         click.echo(line)
 
 
+BATCH_HELP = "The global batch, split over every device."
+
+
 @mix.command("learn", epilog=ALLOCATOR_NOTE)
 @click.argument("mixture")
 @click.option("--data-dir", required=True, help="Where the mixture's standardized datasets are.")
@@ -94,7 +97,9 @@ def mix_build(mixture, data_dir, out_path, overrides, allow_missing, as_json):
 @click.option(
     "--proxy-steps", type=click.IntRange(min=1), default=LEARN_STEPS[1], show_default=True
 )
-@click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
+@click.option(
+    "--batch-size", type=click.IntRange(min=1), default=16, show_default=True, help=BATCH_HELP
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option(
     "--step-size", type=float, default=0.2, show_default=True, help="The weights' learning rate."
@@ -114,8 +119,8 @@ def mix_build(mixture, data_dir, out_path, overrides, allow_missing, as_json):
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable summary.")
 def mix_learn_cmd(mixture, data_dir, out_path, overrides, as_json, image_size, **options):
     """Learn MIXTURE's weights (Re-Mix: DoReMi group DRO over its datasets) on DATA_DIR, over
-    every device (each batch split over them; with --coordinator/--num-processes/--process-id,
-    every process); progress on stderr, per phase: step, loss and the current weights."""
+    every device (and, with --coordinator/--num-processes/--process-id, every process); progress
+    on stderr, per phase: step, loss and the current weights."""
     from octo_train.remix import RemixConfig  # lazily: octo_train loads JAX
 
     pcfg = parallel.ParallelConfig(**{k: options.pop(k) for k in _PARALLEL_KEYS})
@@ -134,8 +139,10 @@ def mix_learn_cmd(mixture, data_dir, out_path, overrides, as_json, image_size, *
 
 
 _PARALLEL_KEYS = ("coordinator", "num_processes", "process_id", "shard_params")
-# oxe train's own options for these, so both verbs take and explain them alike
-mix_learn_cmd.params += [p for p in train_cmd.params if p.name in _PARALLEL_KEYS]
+# oxe train's own options for these (before --set and --json), so both verbs take and explain
+# them alike
+_at = [p.name for p in mix_learn_cmd.params].index("overrides")
+mix_learn_cmd.params[_at:_at] = [p for p in train_cmd.params if p.name in _PARALLEL_KEYS]
 
 
 class _LearnBar:
@@ -175,7 +182,7 @@ class _LearnBar:
         if phase != self.phase:
             self._open(phase)
         if self.bar is not None:
-            shares = " ".join(f"{n[:12]} {w:.1%}" for n, w in weights.items())
+            shares = " ".join(f"{n[:20]} {w:.1%}" for n, w in weights.items())
             self.bar.set_postfix_str(f"loss {loss:.3f} | {shares}", refresh=False)
             self.bar.update(1)
 
