@@ -57,9 +57,31 @@ def prepare(out: str, episodes: int) -> tuple[str, str]:
     return data_dir, mix
 
 
+def stored_run(out: str, tag: str, cfg: RemixConfig) -> dict | None:
+    """A run of an earlier invocation with the same settings, read from its details JSON, in
+    the shape `learn` returns -> None when there is none."""
+    path = os.path.join(out, f"learned_{tag}.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        d = json.load(f)
+    c, want = d["config"], vars(cfg)
+    keys = ("model", "reference_steps", "proxy_steps", "batch_size", "text_encoder", "seed")
+    if any(c.get(k) != want.get(k) for k in keys):
+        return None
+    rows = zip(d["datasets"], d["initial"], d["learned"], strict=True)
+    datasets = [{"name": n, "initial": i, "learned": w} for n, i, w in rows]
+    s = {"datasets": datasets, "image_sizes": c["image_sizes"], "seconds": d["seconds"]}
+    return {"tag": tag, "summary": s, "wall_s": sum(d["seconds"].values()), "reused": True}
+
+
 def learn(data_dir: str, mix: str, out: str, cfg: RemixConfig) -> dict:
-    """One `oxe mix learn` run -> its summary and its wall time."""
+    """One `oxe mix learn` run (or the stored one with the same settings) -> its summary and
+    its wall time."""
     tag = "full" if cfg.image_size is None else f"{cfg.image_size[0]}x{cfg.image_size[1]}"
+    stored = stored_run(out, tag, cfg)
+    if stored is not None:
+        return stored
     t0 = time.perf_counter()
     s = mix_learn.run_learn(mix, data_dir, os.path.join(out, f"learned_{tag}.toml"), cfg)
     return {"tag": tag, "summary": s, "wall_s": time.perf_counter() - t0}

@@ -23,8 +23,10 @@ from oxe_pipeline.lerobot import export, export_plan
 
 MIN_PSNR_DB = 35.0  # AV1 at LeRobot's default crf 30 on the real Bridge frames (measured 35.3)
 # the generated 64x64 scenes' sharp colour edges lose more to 4:2:0 chroma subsampling than to
-# the codec: their worst frame is 27-31 dB at any crf from 16 to 30 (docs/lerobot.md)
-MIN_PSNR_SYNTHETIC_DB = 26.0  # measured worst: 27.3 (32x32 wrist), 28.9 (64x64 primary)
+# the codec: their worst frame is 27-31 dB at any crf from 16 to 30 (docs/lerobot.md); H.264
+# at full colour resolution (yuv444p) keeps them above MIN_PSNR_DB
+MIN_PSNR_SYNTHETIC_DB = 26.0  # 4:2:0, measured worst: 27.3 (32x32 wrist), 28.9 (64x64 primary)
+FULL_COLOUR = ("--codec", "h264", "--pix-fmt", "yuv444p", "--crf", "14")
 
 
 def expected_frames(target: str, fps: int | None = None) -> dict[str, list]:
@@ -124,14 +126,16 @@ def test_images_are_exact_and_camera_masks_kept(mixed_data_dir, tmp_path):
 
 def test_mixture_manifest_exported_with_sources_and_weights(mixed_manifest, tmp_path):
     out = str(tmp_path / "mix_lerobot")
-    run = oxe("export", mixed_manifest, "--out", out, "--fps", "10", "--json", "--no-progress")
+    args = ("--out", out, "--fps", "10", *FULL_COLOUR, "--json", "--no-progress")
+    run = oxe("export", mixed_manifest, *args)
     assert run.returncode == 0, run.stderr
     result = json.loads(run.stdout)
     manifest = json.load(open(mixed_manifest))
     assert result["sources"] == [d["name"] for d in manifest["datasets"]]
     meta, arrays = read_with_lerobot(out, str(tmp_path))
     want = expected_frames(mixed_manifest, fps=10)
-    check_read_back(meta, arrays, want, exact_images=False, min_psnr=MIN_PSNR_SYNTHETIC_DB)
+    worst = check_read_back(meta, arrays, want, exact_images=False)
+    print("mixture export, worst PSNR per camera:", worst)
     record = json.load(open(os.path.join(out, "meta", "oxe_export.json")))
     assert {s["name"]: s["weight"] for s in record["sources"]} == {
         d["name"]: d["weight"] for d in manifest["datasets"]
@@ -190,3 +194,10 @@ def test_h264_is_lerobot_readable(mixed_data_dir, tmp_path):
     meta, arrays = read_with_lerobot(out, str(tmp_path))
     want = expected_frames(target)
     check_read_back(meta, arrays, want, exact_images=False, min_psnr=MIN_PSNR_SYNTHETIC_DB)
+
+
+def test_av1_has_no_full_colour_option(mixed_manifest, tmp_path):
+    run = oxe("export", mixed_manifest, "--out", str(tmp_path / "x"), "--pix-fmt", "yuv444p")
+    assert run.returncode != 0
+    assert "av1 video takes pixel format yuv420p, not 'yuv444p'" in run.stderr
+    assert not os.path.exists(tmp_path / "x")

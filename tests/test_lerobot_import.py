@@ -18,7 +18,7 @@ import pytest
 import yaml
 from lerobot_env import HERE, OFFLINE, lerobot_python
 from oxe_cli import oxe
-from test_lerobot_export import MIN_PSNR_SYNTHETIC_DB, psnr
+from test_lerobot_export import MIN_PSNR_DB, psnr
 
 from oxe_pipeline import convert
 from oxe_pipeline.core import schema
@@ -149,7 +149,8 @@ def test_export_then_import_equals_the_original(generated_bridge, tmp_path):
         registry.get("bridge_dataset"), generated_bridge, str(tmp_path / "a"), opts
     ).path
     exported = str(tmp_path / "bridge_lerobot")
-    export.export(original, exported, export.ExportOptions(progress=False))
+    full_colour = export.ExportOptions(codec="h264", pix_fmt="yuv444p", crf=14, progress=False)
+    export.export(original, exported, full_colour)
     std = standardizer_from_dict(
         spec("bridge_reimport", "observation.images.primary", "observation.images.wrist")
     )
@@ -164,8 +165,9 @@ def test_export_then_import_equals_the_original(generated_bridge, tmp_path):
     for x, y in zip(a["action"] + a["proprio"], b["action"] + b["proprio"], strict=True):
         np.testing.assert_array_equal(x, y)
     assert a["language"] == b["language"]
-    for role in ("primary", "wrist"):
-        assert worst_psnr(b[role], a[role]) >= MIN_PSNR_SYNTHETIC_DB, role
+    worst = {role: worst_psnr(b[role], a[role]) for role in ("primary", "wrist")}
+    print("export then import, worst PSNR per camera:", worst)
+    assert min(worst.values()) >= MIN_PSNR_DB, worst
     assert rlds.open_source(back).splits == rlds.open_source(original).splits
 
 

@@ -27,6 +27,13 @@ from oxe_pipeline.lerobot import export as lerobot_export
     "--crf", type=click.IntRange(0, 63), default=30, show_default=True, help="Video quality."
 )
 @click.option(
+    "--pix-fmt",
+    type=click.Choice(["yuv420p", "yuv444p"]),
+    default="yuv420p",
+    show_default=True,
+    help="Video pixel format: yuv444p keeps full colour resolution (h264 only).",
+)
+@click.option(
     "--fps", type=click.IntRange(min=1), help="Frames per second (default: the catalog's rate)."
 )
 @click.option("--episodes-per-file", type=click.IntRange(min=1), default=64, show_default=True)
@@ -43,6 +50,7 @@ def export(
     images,
     codec,
     crf,
+    pix_fmt,
     fps,
     episodes_per_file,
     max_episodes,
@@ -59,6 +67,7 @@ def export(
         images=images,
         codec=codec,
         crf=crf,
+        pix_fmt=pix_fmt,
         fps=fps,
         episodes_per_file=episodes_per_file,
         max_episodes=max_episodes,

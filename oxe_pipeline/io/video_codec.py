@@ -6,7 +6,9 @@ encoder settings are LeRobot's defaults (huggingface/lerobot, src/lerobot/config
 v0.6.1, commit 7e241bd630a3719a56157a497ce5d08f244784f1): AV1 through ``libsvtav1`` with
 ``g=2`` (a keyframe every 2 frames, so a reader seeks cheaply), ``crf=30``, ``preset=12``,
 pixel format ``yuv420p``; H.264 through ``libx264`` with the same GOP and CRF. Both encoders
-ship inside PyAV's wheels.
+ship inside PyAV's wheels. H.264 may also keep full colour resolution (``yuv444p``, the High
+4:4:4 profile): small frames with sharp colour edges lose several dB to 4:2:0's halved chroma
+(docs/lerobot.md has the figures); SVT-AV1 encodes 4:2:0 only.
 
 PyAV is an optional dependency (``pip install oxe-pipeline[lerobot]``): it is imported on first
 use, and its absence is an error saying how to install it.
@@ -36,6 +38,15 @@ class VideoSettings:
     preset: int | str | None = None
     pix_fmt: str = "yuv420p"
 
+    def __post_init__(self):
+        if self.codec not in ENCODERS:
+            raise OxeError(f"unknown video codec {self.codec!r}; known: {', '.join(ENCODERS)}")
+        if self.pix_fmt not in PIXEL_FORMATS[self.codec]:
+            raise OxeError(
+                f"{self.codec} video takes pixel format {' or '.join(PIXEL_FORMATS[self.codec])}, "
+                f"not {self.pix_fmt!r}"
+            )
+
     @property
     def encoder(self) -> str:
         """The FFmpeg encoder: libsvtav1 for av1, libx264 for h264."""
@@ -49,6 +60,7 @@ class VideoSettings:
 
 ENCODERS = {"av1": "libsvtav1", "h264": "libx264"}
 DEFAULT_PRESETS: dict[str, int | str] = {"av1": 12, "h264": "medium"}
+PIXEL_FORMATS = {"av1": ("yuv420p",), "h264": ("yuv420p", "yuv444p")}
 
 
 def _av():
@@ -68,8 +80,6 @@ class VideoWriter:
     the encoder. Use as a context manager; ``frames`` counts what was added."""
 
     def __init__(self, out: IO[bytes], fps: float, settings: VideoSettings):
-        if settings.codec not in ENCODERS:
-            raise OxeError(f"unknown video codec {settings.codec!r}; known: {', '.join(ENCODERS)}")
         self._av = _av()
         os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its banner per file otherwise
         self._container = self._av.open(out, "w", format="mp4")

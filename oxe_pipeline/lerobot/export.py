@@ -33,13 +33,15 @@ from oxe_pipeline.lerobot.export_plan import ExportPlan
 @dataclasses.dataclass(frozen=True)
 class ExportOptions:
     """How to export: images=True stores frames as images (the stored JPEGs, exact) instead of
-    video; codec/crf: the video encoding (LeRobot's default: av1, crf 30); fps: override the
+    video; codec/crf/pix_fmt: the video encoding (LeRobot's default: av1, crf 30, yuv420p; h264
+    also takes yuv444p, full colour resolution); fps: override the
     catalog's rate; episodes_per_file: episodes in one data/video file; max_episodes: the
     first N episodes of each source split."""
 
     images: bool = False
     codec: str = "av1"
     crf: int = 30
+    pix_fmt: str = "yuv420p"
     fps: int | None = None
     episodes_per_file: int = 64
     max_episodes: int | None = None
@@ -57,7 +59,7 @@ class ExportOptions:
 
     def video(self) -> video_codec.VideoSettings:
         """The video settings these options ask for."""
-        return video_codec.VideoSettings(codec=self.codec, crf=self.crf)
+        return video_codec.VideoSettings(codec=self.codec, crf=self.crf, pix_fmt=self.pix_fmt)
 
 
 @dataclasses.dataclass
@@ -90,6 +92,7 @@ def export(target: str, out: str, options: ExportOptions | None = None) -> Expor
     v3.0 directory); refuses an existing ``out`` unless ``overwrite``; resumable."""
     options = options or ExportOptions()
     t0 = time.time()
+    video = None if options.images else options.video()  # bad settings fail before any work
     plan = export_plan.plan(
         target,
         fps=options.fps,
@@ -100,7 +103,6 @@ def export(target: str, out: str, options: ExportOptions | None = None) -> Expor
     if files.exists(files.join(out, v3_layout.INFO_PATH)) and not options.overwrite:
         raise OutputError(f"output {out} already holds a LeRobot dataset; pass --overwrite")
     fingerprint = plan.fingerprint(options.output_affecting())
-    video = None if options.images else options.video()
     files.makedirs(files.dirname(out) or ".")
     with staging.OutputLock(where["lock"]):
         staging.prepare(where["staging"], fingerprint)
