@@ -113,7 +113,17 @@ def test_images_are_exact_and_camera_masks_kept(mixed_data_dir, tmp_path):
     out = str(tmp_path / "taco_images")
     export.export(target, out, export.ExportOptions(images=True, progress=False))
     meta, arrays = read_with_lerobot(out, str(tmp_path))
-    check_read_back(meta, arrays, expected_frames(target), exact_images=True)
+    want = expected_frames(target)
+    check_read_back(meta, arrays, want, exact_images=True)
+    stats = json.load(open(os.path.join(out, "meta", "stats.json")))
+    for role in ("primary", "wrist"):  # per channel in [0, 1], over every exported frame
+        pixels = np.stack(want[role]).reshape(-1, 3).astype(np.float64) / 255.0
+        got = stats[f"observation.images.{role}"]
+        for name, value in (("mean", pixels.mean(0)), ("std", pixels.std(0))):
+            np.testing.assert_allclose(np.ravel(got[name]), value, rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(np.ravel(got["min"]), pixels.min(0))
+        np.testing.assert_array_equal(np.ravel(got["max"]), pixels.max(0))
+        assert got["count"] == [len(want[role])]
     # the camera mask per frame is the episode's has_image flag
     flags = [
         [bool(ep["episode_metadata"][schema.image_flag_path(r)]) for r in ("primary", "wrist")]

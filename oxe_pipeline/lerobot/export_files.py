@@ -58,30 +58,38 @@ def read_episodes(path: str, split: str, indices: tuple[int, ...]) -> Iterator[t
 
 
 class _ImageTally:
-    """Per-channel sums, squares, minima and maxima of a camera's frames in [0, 1]."""
+    """Per-channel histograms of a camera's uint8 frames -> sums, squares, minima and maxima in
+    [0, 1], exact (integer counts; one bincount per channel and frame, no float copy)."""
+
+    LEVELS = np.arange(256, dtype=np.float64)
 
     def __init__(self):
-        self.n, self.pixels = 0, 0
-        self.sum, self.sq = np.zeros(3), np.zeros(3)
-        self.lo, self.hi = np.ones(3), np.zeros(3)
+        self.n = 0
+        self.hist = np.zeros((3, 256), np.int64)
+        self._last: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
 
     def add(self, frame: np.ndarray) -> None:
-        x = frame.reshape(-1, 3).astype(np.float64) / 255.0
+        """Count one [H, W, 3] uint8 frame (the same array again is counted from its last
+        histogram)."""
         self.n += 1
-        self.pixels += len(x)
-        self.sum += x.sum(0)
-        self.sq += (x * x).sum(0)
-        self.lo = np.minimum(self.lo, x.min(0))
-        self.hi = np.maximum(self.hi, x.max(0))
+        last, counts = self._last
+        if frame is not last:
+            counts = np.stack([np.bincount(frame[..., c].ravel(), minlength=256) for c in range(3)])
+            self._last = (frame, counts)
+        self.hist += counts
 
     def as_dict(self) -> dict[str, Any]:
+        """frames, pixels and the per-channel sum, sum of squares, min and max in [0, 1]."""
+        present = self.hist > 0
+        lo = [int(np.argmax(p)) / 255.0 if p.any() else 1.0 for p in present]
+        hi = [(255 - int(np.argmax(p[::-1]))) / 255.0 if p.any() else 0.0 for p in present]
         return {
             "frames": self.n,
-            "pixels": self.pixels,
-            "sum": self.sum.tolist(),
-            "sq": self.sq.tolist(),
-            "min": self.lo.tolist(),
-            "max": self.hi.tolist(),
+            "pixels": int(self.hist[0].sum()),
+            "sum": (self.hist @ self.LEVELS / 255.0).tolist(),
+            "sq": (self.hist @ (self.LEVELS**2) / 255.0**2).tolist(),
+            "min": lo,
+            "max": hi,
         }
 
 
@@ -92,10 +100,17 @@ def _pad(x: np.ndarray, width: int) -> np.ndarray:
 
 
 def _frames(jpegs, size: tuple[int, int]) -> list[np.ndarray]:
-    out = []
+    """The stored JPEGs decoded at ``size``; a frame whose bytes equal the one before it (a
+    missing camera's black padding, a paused scene) is the same array, decoded once."""
+    out: list[np.ndarray] = []
+    previous = None
     for data in jpegs:
+        if out and data == previous:
+            out.append(out[-1])
+            continue
         img = image_codec.decode(data)
         out.append(img if img.shape[:2] == size else image_codec.resize(img, size))
+        previous = data
     return out
 
 
