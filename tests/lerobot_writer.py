@@ -1,6 +1,10 @@
-"""Run inside the LeRobot venv (.venv/lerobot): write a small LeRobotDataset v3.0 with LeRobot's
-own writer (``LeRobotDataset.create`` / ``add_frame`` / ``save_episode`` / ``finalize``), for
+"""Run inside the LeRobot venv (.venv/lerobot): write a small LeRobotDataset with LeRobot's own
+writer (``LeRobotDataset.create`` / ``add_frame`` / ``save_episode``, then ``finalize``), for
 the import tests. Usage: python lerobot_writer.py ROOT OUT.npz [EPISODES] [FRAMES] [SIZE]
+
+The format is the installed LeRobot's: v3.0 with lerobot 0.4.4 (the venv's own), v2.1 with
+lerobot 0.3.3 (PYTHONPATH=.venv/lerobot/lerobot03, lerobot_env.write_with_lerobot), whose
+``add_frame`` takes the task as an argument and which has no ``finalize``.
 
 The dataset: two video cameras (observation.images.top SIZExSIZE, observation.images.wrist
 SIZE/2 square), a 7-D action (the last column a 0/1 gripper, 1 open), an 8-D observation.state, one task string per episode, at 10
@@ -11,7 +15,7 @@ episode_index, the task text, and each camera's frames uint8 [N, H, W, 3].
 import sys
 
 import numpy as np
-from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.datasets.lerobot_dataset import CODEBASE_VERSION, LeRobotDataset
 
 FPS = 10
 
@@ -57,9 +61,13 @@ def main(root: str, out: str, episodes: int = 3, frames: int = 10, size: int = 6
                 cols.setdefault(key, []).append(value)
             cols.setdefault("episode_index", []).append(ep)
             cols.setdefault("task", []).append(task)
-            ds.add_frame({**item, "task": task})
+            if CODEBASE_VERSION == "v2.1":
+                ds.add_frame(dict(item), task=task)
+            else:
+                ds.add_frame({**item, "task": task})
         ds.save_episode()
-    ds.finalize()
+    if CODEBASE_VERSION != "v2.1":
+        ds.finalize()
     np.savez(out, **{k.replace("/", "|"): np.stack(v) for k, v in cols.items()})
 
 
