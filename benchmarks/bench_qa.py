@@ -5,7 +5,9 @@ that reuses, the DirectRunner's cost, and Octo's 25-dataset soup on 64 workers o
   episodes a shard, and COPIES-1 copies of it under other names (every copy's episodes are
   exact duplicates of the first's, found across datasets): the whole data dir is checked.
 - floor: read every record, parse it and decode the frames QA decodes (the sampled steps of
-  every present camera, ``qa_frames.sampled_steps``), in a plain loop in one process.
+  every present camera, ``qa_frames.sampled_steps``), in full, in a plain loop in one process;
+  and the same loop decoding at the reduced DCT scale QA itself decodes at (its thumbnails are
+  32x32: ``image_codec.decode_small``), a stricter floor.
 - checks alone: ``qa.check_shard`` over every shard in a plain loop (the per-episode checks of
   qa_episode, nothing of the run around them).
 - 1 worker: ``qa.run_qa`` in this process (the default); 2 workers: ``--workers 2`` (forked).
@@ -73,9 +75,10 @@ def _shards(data_dir: str) -> list[tuple[str, object]]:
     return out
 
 
-def floor(shards: list[tuple[str, object]]) -> tuple[int, int]:
+def floor(shards: list[tuple[str, object]], small: bool = False) -> tuple[int, int]:
     """Read, parse and decode the sampled frames of every present camera of the shards, in a
-    plain loop. Out: (steps, frames decoded)."""
+    plain loop (``small``: at the reduced DCT scale QA's thumbnails are decoded at, not in
+    full). Out: (steps, frames decoded)."""
     from oxe_pipeline.core import schema
     from oxe_pipeline.io import image_codec, rlds
     from oxe_pipeline.stats import qa_frames
@@ -94,7 +97,10 @@ def floor(shards: list[tuple[str, object]]) -> tuple[int, int]:
                     continue
                 frames = ep["steps"][field]
                 for t in qa_frames.sampled_steps(len(frames)):
-                    image_codec.decode(frames[t])
+                    if small:
+                        image_codec.decode_small(frames[t], qa_frames.THUMB_SIZE)
+                    else:
+                        image_codec.decode(frames[t])
                     decoded += 1
     return steps, decoded
 
@@ -137,11 +143,14 @@ def checks_alone(data_dir: str) -> float:
 
 
 def _rounds(data_dir: str, shards) -> dict[str, list[float]]:
-    times: dict[str, list[float]] = {"floor": [], "checks": [], "pair": [], "qa1": [], "qa2": []}
+    times: dict[str, list[float]] = {
+        k: [] for k in ("floor", "floor_small", "checks", "pair", "qa1", "qa2")
+    }
     for _ in range(ROUNDS):
-        t0 = time.perf_counter()
-        floor(shards)
-        times["floor"].append(time.perf_counter() - t0)
+        for key, small in (("floor", False), ("floor_small", True)):
+            t0 = time.perf_counter()
+            floor(shards, small)
+            times[key].append(time.perf_counter() - t0)
         times["checks"].append(checks_alone(data_dir))
         times["pair"].append(_floor_pair(shards))
         times["qa1"].append(_qa(data_dir))
@@ -207,6 +216,10 @@ def run() -> list[str]:
         f"  1 worker: {steps / med['qa1']:.0f} steps/s ({decoded / med['qa1']:.0f} decoded "
         f"frames/s); floor {steps / med['floor']:.0f} steps/s -> {med['qa1'] / med['floor']:.2f}x "
         "the floor's time (target <= 1.5x)"
+    )
+    out.append(
+        f"  against a floor that decodes at QA's reduced DCT scale too "
+        f"({steps / med['floor_small']:.0f} steps/s): {med['qa1'] / med['floor_small']:.2f}x"
     )
     out.append(
         f"  of which the per-episode checks alone (qa_episode.check_episode): "

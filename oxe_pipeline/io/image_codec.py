@@ -78,19 +78,17 @@ def decode(frame) -> np.ndarray:
 def decode_small(frame, size: tuple[int, int]) -> np.ndarray:
     """Encoded bytes or a uint8 array -> uint8 [h, w, 3] RGB with h >= size[0] and w >= size[1]
     where the picture is that large: a JPEG is decoded at the smallest of libjpeg's DCT scales
-    (1/2, 1/4, 1/8) that keeps it at least ``size`` (PIL's draft mode: a 256x256 frame decodes
-    as 32x32 for a 32x32 thumbnail, several times faster than in full); anything else in full.
-    For thumbnails, whose area averages it approximates."""
-    if isinstance(frame, np.ndarray):
+    (1/2, 1/4, 1/8) that keeps it at least ``size`` (OpenCV's reduced reads: a 256x256 frame
+    decodes as 32x32 for a 32x32 thumbnail, several times faster than in full); anything else
+    in full. For thumbnails, whose area averages it approximates. ImageDecodeError when the
+    bytes do not decode (a truncated JPEG included: every entropy-coded byte is still read)."""
+    if isinstance(frame, np.ndarray) and frame.dtype != object:
         return decode(frame)
-    try:
-        with Image.open(io.BytesIO(bytes(frame))) as im:
-            if im.format == "JPEG":
-                im.draft("RGB", (size[1], size[0]))
-            img = np.asarray(im.convert("RGB"))
-    except Exception as exc:  # PIL raises several types for corrupt data
-        raise ImageDecodeError(f"cannot decode image ({len(bytes(frame))} bytes): {exc}") from None
-    return img
+    data = frame if isinstance(frame, bytes) else bytes(frame)
+    src = jpeg_size(data)
+    if src is None:
+        return decode(data)
+    return np.ascontiguousarray(_decode_bgr(data, _reduced_flag(src, size))[..., ::-1])
 
 
 def resize(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:

@@ -26,6 +26,7 @@ key."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import struct
 from collections.abc import Sequence
@@ -128,13 +129,22 @@ def _features(traj: np.ndarray, frames: np.ndarray) -> np.ndarray:
     return np.concatenate(out)
 
 
+@functools.cache
+def _band_offsets(band: int, width: int) -> np.ndarray:
+    """The random bin offsets [width] in [0, 1) of one band: fixed by the seed, band and width
+    (the same on every worker), drawn once per process."""
+    offsets = np.random.default_rng([_SEED, band, width]).uniform(0.0, 1.0, width)
+    offsets.setflags(write=False)
+    return offsets
+
+
 def near_keys(sig: bytes) -> tuple[bytes, ...]:
     """A signature's NEAR_BANDS bucket keys, 8 bytes each (see the module docstring)."""
     steps, width, _, traj, frames = parse(sig)
     feats = _features(traj, frames)
     keys = []
     for band in range(checks.NEAR_BANDS):
-        offset = np.random.default_rng([_SEED, band, len(feats)]).uniform(0.0, 1.0, len(feats))
+        offset = _band_offsets(band, len(feats))
         bins = np.floor(feats / checks.NEAR_BIN + offset).astype(np.int64)
         h = hashlib.blake2b(struct.pack("<BIB", band, steps, width), digest_size=8)
         h.update(bins.tobytes())
