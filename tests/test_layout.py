@@ -232,6 +232,7 @@ def _is_command(node: ast.AST) -> bool:
 def test_no_public_function_or_class_is_dead_code():
     """Every public top-level function and class of the packages is used somewhere (code,
     tests, benchmarks or scripts) besides its own definition."""
+    import collections
     import re
 
     texts = {}
@@ -249,6 +250,7 @@ def test_no_public_function_or_class_is_dead_code():
                 if name.endswith(".py"):
                     with open(os.path.join(root, name)) as f:
                         texts[os.path.join(root, name)] = f.read()
+    words = collections.Counter(w for t in texts.values() for w in re.findall(r"\w+", t))
     dead = []
     for path, module in _sources().items():
         for node in ast.parse(texts[path]).body:
@@ -256,7 +258,6 @@ def test_no_public_function_or_class_is_dead_code():
                 continue
             if _is_command(node):
                 continue
-            word = re.compile(rf"\b{node.name}\b")
-            if sum(len(word.findall(t)) for t in texts.values()) <= 1:
+            if words[node.name] <= 1:  # whole-word occurrences, the definition included
                 dead.append(f"{module}.{node.name} (line {node.lineno})")
     assert not dead, f"defined and never used: {dead}"

@@ -38,7 +38,7 @@ import sys
 import time
 from collections.abc import Sequence
 
-from oxe_pipeline.core import files
+from oxe_pipeline.core import figures, files
 from oxe_pipeline.core.errors import OutputError, OxeError, SpecError
 from oxe_pipeline.core.local_pool import forked_pool
 from oxe_pipeline.stats import qa_groups, qa_motion_flags, qa_pipeline, qa_report
@@ -96,6 +96,7 @@ def _workers(workers: int):
     if workers <= 1:
         yield None
         return
+    figures.pyplot()  # imported before the fork, so the workers draw the summary plots at once
     with forked_pool(workers) as pool:
         yield pool
 
@@ -116,14 +117,13 @@ def _progress(total: int, initial: int, enabled: bool):
     )
 
 
-def _members(plan: steps.DatasetPlan, bar, pool) -> list[tuple]:
+def _members(plan: steps.DatasetPlan, bar, futures=None) -> list[tuple]:
     """One dataset's members for ``dataset_records``: its stored records, else its shards
-    checked here (or on the pool's processes, in plan order)."""
+    checked here, or the results of ``futures`` (its jobs already on the pool, in plan order)."""
     if plan.stored:
         return [steps.stored_member(plan)]
-    if pool is None:
+    if futures is None:
         return steps.episode_members(check_shard(*job, bar=bar) for job in plan.jobs)
-    futures = [pool.submit(check_shard, *job) for job in plan.jobs]
     parts = []
     for job, future in zip(plan.jobs, futures, strict=True):
         parts.append(future.result())
@@ -132,17 +132,49 @@ def _members(plan: steps.DatasetPlan, bar, pool) -> list[tuple]:
     return steps.episode_members(parts)
 
 
-def _run_here(plans: Sequence[steps.DatasetPlan], bar, workers: int) -> list[dict]:
-    """The run in this process (shards on ``workers`` forked processes when > 1), grouping
-    duplicates with dicts; out: each dataset's QA document, in plan order."""
+def _run_here(plans: Sequence[steps.DatasetPlan], bar, pool) -> list[dict]:
+    """The run in this process (its shards on ``pool``'s forked processes when there is one),
+    grouping duplicates with dicts; out: each dataset's QA document, in plan order. With a
+    pool every shard is queued at once, so the workers check the next datasets while this
+    process runs a finished dataset's pass."""
+    queued = {
+        p.ds_id: [pool.submit(check_shard, *job) for job in p.jobs]
+        for p in plans
+        if pool is not None and not p.stored
+    }
     done = {}
-    with _workers(workers) as pool:
-        for plan in plans:
-            done[plan.ds_id] = steps.dataset_records(plan, _members(plan, bar, pool))
+    for plan in plans:
+        done[plan.ds_id] = steps.dataset_records(plan, _members(plan, bar, queued.get(plan.ds_id)))
     marks = qa_groups.group_marks(
         ((p.ds_id, p.name, p.path, done[p.ds_id][0]) for p in plans), qa_groups.near_verifier()
     )
+    # here, not on the pool: polars (the parquet writer) does not work in a forked process
+    # once this one has used it
     return [steps.write_dataset(p, *done[p.ds_id], marks.get(p.ds_id, [])) for p in plans]
+
+
+def _write_summary(summary: dict, rows: list[dict], summary_dir: str, pool) -> None:
+    """qa_summary.txt, qa_summary.png and qa_motion.png into ``summary_dir`` (the two plots
+    drawn at once on ``pool`` when there is one); their paths added to ``summary``."""
+    files.makedirs(summary_dir)
+    summary["summary_text"] = files.join(summary_dir, qa_report.SUMMARY_TEXT)
+    summary["summary_plot"] = files.join(summary_dir, qa_report.SUMMARY_PLOT)
+    files.write_bytes_atomically(
+        summary["summary_text"], qa_report.summary_text(summary, FLAGS).encode()
+    )
+    plots = [
+        (qa_report.plot_summary, rows, FLAGS, summary["summary_plot"]),
+        (
+            qa_motion_flags.plot_motion,
+            [r["motion"] for r in rows],
+            files.join(summary_dir, MOTION_PLOT),
+        ),
+    ]
+    if pool is None:
+        results = [fn(*args) for fn, *args in plots]
+    else:
+        results = [f.result() for f in [pool.submit(fn, *args) for fn, *args in plots]]
+    summary["motion_plot"] = results[1]
 
 
 # ------------------------------------------------------------------------------------ a run
@@ -225,30 +257,21 @@ def run_qa(
     plans = [steps.plan_dataset(i, path, target) for i, (path, target) in enumerate(targets)]
     total = sum(p.num_episodes for p in plans)
     already = sum(p.num_episodes for p in plans if p.stored)
-    with _progress(total, already, progress) as bar:
+    with _progress(total, already, progress) as bar, _workers(workers) as pool:
         if runner is None:
-            docs = _run_here(plans, bar, workers)
+            docs = _run_here(plans, bar, pool)
         else:
             docs = qa_pipeline.run_pipeline(plans, runner, list(pipeline_args), bar)
-    rows = [_row(p, doc) for p, doc in zip(plans, docs, strict=True)]
-    summary = {
-        "qa_version": QA_VERSION,
-        "path": path_or_data_dir,
-        "out": summary_dir,
-        "runner": runner or f"this process ({workers} worker{'s' if workers > 1 else ''})",
-        "datasets": rows,
-        "total": qa_report.total(rows, FLAGS),
-    }
-    files.makedirs(summary_dir)
-    summary["summary_text"] = files.join(summary_dir, qa_report.SUMMARY_TEXT)
-    summary["summary_plot"] = files.join(summary_dir, qa_report.SUMMARY_PLOT)
-    files.write_bytes_atomically(
-        summary["summary_text"], qa_report.summary_text(summary, FLAGS).encode()
-    )
-    qa_report.plot_summary(rows, FLAGS, summary["summary_plot"])
-    summary["motion_plot"] = qa_motion_flags.plot_motion(
-        [r["motion"] for r in rows], files.join(summary_dir, MOTION_PLOT)
-    )
+        rows = [_row(p, doc) for p, doc in zip(plans, docs, strict=True)]
+        summary = {
+            "qa_version": QA_VERSION,
+            "path": path_or_data_dir,
+            "out": summary_dir,
+            "runner": runner or f"this process ({workers} worker{'s' if workers > 1 else ''})",
+            "datasets": rows,
+            "total": qa_report.total(rows, FLAGS),
+        }
+        _write_summary(summary, rows, summary_dir, pool)
     summary["seconds"] = round(time.monotonic() - start, 2)
     return summary
 

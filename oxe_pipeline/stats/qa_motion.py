@@ -22,6 +22,7 @@ plot. docs/qa_motion.md explains how to read them.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -160,16 +161,41 @@ class MotionAccumulator:
 
     def add(self, arrays: EpisodeArrays) -> None:
         """One episode: ``arrays.action`` [T, 7] and ``arrays.proprio`` [T, P] (or None)."""
+        self.add_many([arrays])
+
+    def add_many(self, episodes: Sequence[EpisodeArrays], chunk: int = 256) -> None:
+        """Episodes in order, their rows pooled ``chunk`` episodes at a time into one Moments
+        update per lag (one per episode costs more than the rows themselves)."""
+        for lo in range(0, len(episodes), chunk):
+            motion: dict[int, list] = {lag: [] for lag in LAGS}
+            gripper: dict[int, list] = {lag: [] for lag in LAGS}
+            for arrays in episodes[lo : lo + chunk]:
+                rows = self._rows(arrays)
+                if rows is None:
+                    continue
+                for lag in LAGS:
+                    motion[lag].append(rows[0][lag])
+                    if rows[1] is not None:
+                        gripper[lag].append(rows[1][lag])
+            for lag in LAGS:
+                if motion[lag]:
+                    self.motion[lag].add(np.concatenate(motion[lag]))
+                if gripper[lag]:
+                    self.gripper[lag].add(np.concatenate(gripper[lag]))
+
+    def _rows(self, arrays: EpisodeArrays) -> tuple[dict, dict | None] | None:
+        """One episode counted; its rows per lag ([action 0:6, motion 0:6] and, where the
+        gripper state is known, [command, state]), or None when it is left out."""
         action = np.asarray(arrays.action, np.float64)
         self.episodes += 1
         self.steps += len(action)
         pose = self.layout.pose
         if self.layout.reason or pose is None:
-            return
+            return None
         why = self._unusable(action, arrays.proprio)
         if why:
             self._skip(why)
-            return
+            return None
         proprio = np.asarray(arrays.proprio, np.float64).reshape(len(action), -1)
         observed = np.zeros((len(action), 6))
         for axis, column in pose.positions(proprio).items():
@@ -178,16 +204,16 @@ class MotionAccumulator:
             euler = pose.euler(proprio)
         except ValueError as exc:
             self._skip(f"the rotation is unreadable: {exc}")
-            return
+            return None
         if euler is not None:
             observed[:, 3:] = euler
         moved = np.diff(observed, axis=0)
         moved[:, 3:] = wrap_angle(moved[:, 3:])
         state = pose.gripper_open(proprio)
-        for lag in LAGS:
-            self.motion[lag].add(_pairs(action[:, :6], moved, lag))
-            if state is not None:
-                self.gripper[lag].add(_pairs(action[:, 6:7], state[:, None], lag))
+        motion = {lag: _pairs(action[:, :6], moved, lag) for lag in LAGS}
+        if state is None:
+            return motion, None
+        return motion, {lag: _pairs(action[:, 6:7], state[:, None], lag) for lag in LAGS}
 
     def _skip(self, why: str) -> None:
         self.skipped[why] = self.skipped.get(why, 0) + 1

@@ -213,8 +213,7 @@ def dataset_motion(path: str, arrays: Sequence[EpisodeArrays]) -> dict[str, Any]
     scale, lag and fit of the action against the proprio's motion, where its standardizer
     declares the proprio's end-effector pose; "not checkable" with the reason otherwise)."""
     acc = qa_motion.motion_accumulator(qa_motion.motion_layout(path))
-    for a in arrays:
-        acc.add(a)
+    acc.add_many(list(arrays))
     return qa_motion.motion_report(acc)
 
 
