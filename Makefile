@@ -28,7 +28,7 @@ $(LEROBOT_STAMP): scripts/setup_lerobot_venv.sh | $(STAMP)
 	bash scripts/setup_lerobot_venv.sh $(PYTHON) $(VENV)/lerobot
 
 test: $(STAMP) $(LEROBOT_STAMP)
-	$(PY) -m pytest -n 2 --dist load -q
+	$(PY) -m pytest -n 2 --dist load -q --durations=25
 
 demo: $(STAMP)
 	$(VENV)/bin/oxe demo --out $(DEMO_OUT)
