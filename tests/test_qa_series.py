@@ -240,3 +240,32 @@ def test_static_gripper_waits_for_the_datasets_first_gripper_change():
     dataset_pass("ds", "eef_delta", records, arrays)
     assert [sorted(r.flags) for r in records] == [[], ["static_gripper"], [], [], [], []]
     assert "first change it by step 10" in records[1].reasons[0]
+
+
+def test_a_gripper_state_at_its_limits_is_not_clipped_a_pose_held_at_one_is():
+    """The proprio's gripper column rests fully open or closed by design: with the column named
+    (the dataset's motion declaration), holding its maximum is no clipped; a pose dimension held
+    at a limit two episodes share still is."""
+    rng = np.random.default_rng(5)
+    eps = _smooth(rng, 8)
+    proprios = []
+    for a in eps:
+        p = np.cumsum(a[:, :3], axis=0).astype(np.float32)
+        start = 1.2 + rng.uniform(0.0, 0.4)  # fully open for a few steps, closing, closed
+        opening = np.clip(np.linspace(start, -0.3, len(a)), 0.0, 1.0)
+        proprios.append(np.concatenate([p, opening[:, None].astype(np.float32)], axis=1))
+    arrays = [EpisodeArrays(a, p) for a, p in zip(eps, proprios, strict=True)]
+
+    def clipped_fields(**kw):
+        records = [_record(i, len(a)) for i, a in enumerate(eps)]
+        dataset_pass("ds", "eef_delta", records, arrays, **kw)
+        return {r.index: r.reasons for r in records}
+
+    undeclared = clipped_fields()
+    assert any("observation/proprio[3]" in t for reasons in undeclared.values() for t in reasons)
+    declared = clipped_fields(proprio_bounded=[3])
+    assert not any("clipped" in t for reasons in declared.values() for t in reasons)
+    floor = min(float(p[:, 1].min()) for p in proprios) - 0.05  # a limit two episodes hold
+    proprios[2][4:9, 1] = proprios[5][0:5, 1] = floor
+    held = clipped_fields(proprio_bounded=[3])
+    assert [i for i, reasons in held.items() if any("proprio[1]" in t for t in reasons)] == [2, 5]

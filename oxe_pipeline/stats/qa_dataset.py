@@ -251,6 +251,7 @@ def dataset_pass(
     arrays: Sequence[EpisodeArrays],
     statistics: Mapping[str, Any] | None = None,
     declared: Sequence[str] = (),
+    proprio_bounded: Sequence[int] = (),
 ) -> dict[str, Any]:
     """The checks that need a whole dataset, run once its episodes are checked.
 
@@ -258,7 +259,10 @@ def dataset_pass(
     dataset's dataset_statistics.json content (None: not compared); ``declared``: the design
     its standardizer declares (``declared_design``; what ``check_episode`` was given is in
     the arrays too): a declared gripper gets no static_gripper, a declared gripper or proprio
-    that never varies is no finding. Flags outlier_action, static_gripper, clipped,
+    that never varies is no finding; ``proprio_bounded``: the proprio columns its motion
+    declaration names as the gripper's state or the rotation, which rest at the bounds of what
+    they measure by design (fully open or closed; a unit quaternion's w is 1 at no rotation),
+    so no clipped there. Flags outlier_action, static_gripper, clipped,
     action_jump and frozen_proprio on the records in place, with their reasons and step
     counts. Out: {"dataset_findings": [{flag, code, severity, field, dims, reason, ...}]}
     (constant_dimension, statistics_mismatch), for the QA document. OxeError when the
@@ -269,7 +273,7 @@ def dataset_pass(
     lo, hi = run.outliers()
     run.static_gripper()
     constant_action, constant_proprio = run.constant()
-    run.clipped(constant_action, constant_proprio)
+    run.clipped(constant_action, [*constant_proprio, *proprio_bounded])
     run.jumps(lo, hi, constant_action)
     run.frozen_proprio(constant_proprio)
     if statistics is not None:

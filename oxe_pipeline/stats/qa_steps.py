@@ -192,14 +192,33 @@ def dataset_records(
     pairs = sorted((m[1:] for m in members), key=lambda p: (p[0].split, p[0].index))
     records, arrays = [record for record, _ in pairs], [a for _, a in pairs]
     statistics = _statistics(plan.path)
-    findings = dataset_pass(plan.name, plan.encoding, records, arrays, statistics, plan.declared)
+    layout = qa_motion.motion_layout(plan.path)
+    findings = dataset_pass(
+        plan.name,
+        plan.encoding,
+        records,
+        arrays,
+        statistics,
+        plan.declared,
+        proprio_bounded=_bounded_columns(layout),
+    )
     findings = dict(findings or {})
-    findings["motion"] = dataset_motion(plan.path, arrays)
+    findings["motion"] = dataset_motion(layout, arrays)
     findings[FINDINGS_KEY] = [
         *findings.get(FINDINGS_KEY, []),
         *qa_motion_flags.motion_flags(findings["motion"]),
     ]
     return records, findings
+
+
+def _bounded_columns(layout: qa_motion.MotionLayout) -> list[int]:
+    """The proprio columns the dataset's motion declaration names as its gripper state or its
+    rotation: bounded by what they measure, not clipped when they sit at a bound."""
+    pose = layout.pose
+    if pose is None:
+        return []
+    rotation = list(pose.rotation.columns) if pose.rotation is not None else []
+    return rotation + ([pose.gripper.column] if pose.gripper is not None else [])
 
 
 def _statistics(path: str) -> dict | None:
@@ -208,11 +227,13 @@ def _statistics(path: str) -> dict | None:
     return files.read_json(stats_path) if files.exists(stats_path) else None
 
 
-def dataset_motion(path: str, arrays: Sequence[EpisodeArrays]) -> dict[str, Any]:
+def dataset_motion(
+    layout: qa_motion.MotionLayout, arrays: Sequence[EpisodeArrays]
+) -> dict[str, Any]:
     """The action-motion report of a dataset's episodes (``qa_motion``: per dimension the sign,
     scale, lag and fit of the action against the proprio's motion, where its standardizer
     declares the proprio's end-effector pose; "not checkable" with the reason otherwise)."""
-    acc = qa_motion.motion_accumulator(qa_motion.motion_layout(path))
+    acc = qa_motion.motion_accumulator(layout)
     acc.add_many(list(arrays))
     return qa_motion.motion_report(acc)
 
