@@ -142,15 +142,23 @@ def _run_here(plans: Sequence[steps.DatasetPlan], bar, pool) -> list[dict]:
         for p in plans
         if pool is not None and not p.stored
     }
-    done = {}
+    done, storing = {}, []
     for plan in plans:
         done[plan.ds_id] = steps.dataset_records(plan, _members(plan, bar, queued.get(plan.ds_id)))
+        if pool is not None:  # the records as checked, stored on a worker meanwhile
+            storing.append(pool.submit(steps.store_records, plan, *done[plan.ds_id]))
     marks = qa_groups.group_marks(
         ((p.ds_id, p.name, p.path, done[p.ds_id][0]) for p in plans), qa_groups.near_verifier()
     )
     # here, not on the pool: polars (the parquet writer) does not work in a forked process
     # once this one has used it
-    return [steps.write_dataset(p, *done[p.ds_id], marks.get(p.ds_id, [])) for p in plans]
+    docs = [
+        steps.write_dataset(p, *done[p.ds_id], marks.get(p.ds_id, []), store=pool is None)
+        for p in plans
+    ]
+    for future in storing:
+        future.result()
+    return docs
 
 
 def _write_summary(summary: dict, rows: list[dict], summary_dir: str, pool) -> None:

@@ -269,17 +269,26 @@ def qa_document(ds: DatasetQA) -> dict[str, Any]:
     }
 
 
+def store_records(plan: DatasetPlan, records: list[EpisodeQA], findings: dict[str, Any]) -> None:
+    """Store one dataset's records as checked (before duplicate marks), for the next run to
+    reuse (``qa_store``), in its out_dir."""
+    files.makedirs(plan.out_dir)
+    qa_store.save(plan.out_dir, plan.identity, plan.shard_table, records, findings)
+
+
 def write_dataset(
     plan: DatasetPlan,
     records: list[EpisodeQA],
     findings: dict[str, Any],
     marks: Iterable[qa_groups.Mark],
+    store: bool = True,
 ) -> dict[str, Any]:
-    """Write one dataset's files into its out_dir: its stored records (as checked, for the
-    next run), then, with its duplicate marks applied, ``oxe_qa.json`` and ``oxe_qa.parquet``.
-    Out: the QA document."""
+    """Write one dataset's files into its out_dir: its stored records (``store_records``;
+    ``store=False``: the caller stores them), then, with its duplicate marks applied,
+    ``oxe_qa.json`` and ``oxe_qa.parquet``. Out: the QA document."""
+    if store:
+        store_records(plan, records, findings)
     files.makedirs(plan.out_dir)
-    qa_store.save(plan.out_dir, plan.identity, plan.shard_table, records, findings)
     marked = qa_groups.apply_marks(records, sorted(marks))
     ds = DatasetQA(
         plan.name, plan.path, plan.fingerprint, marked, plan.out_dir, plan.declared, findings
