@@ -96,7 +96,7 @@ def _workers(workers: int):
     if workers <= 1:
         yield None
         return
-    figures.pyplot()  # imported before the fork, so the workers draw the summary plots at once
+    figures.pyplot()  # imported before the fork, so a worker draws the motion plot at once
     with forked_pool(workers) as pool:
         yield pool
 
@@ -132,11 +132,12 @@ def _members(plan: steps.DatasetPlan, bar, futures=None) -> list[tuple]:
     return steps.episode_members(parts)
 
 
-def _run_here(plans: Sequence[steps.DatasetPlan], bar, pool) -> list[dict]:
+def _run_here(plans: Sequence[steps.DatasetPlan], bar, pool, motion_plot: str) -> tuple:
     """The run in this process (its shards on ``pool``'s forked processes when there is one),
-    grouping duplicates with dicts; out: each dataset's QA document, in plan order. With a
-    pool every shard is queued at once, so the workers check the next datasets while this
-    process runs a finished dataset's pass."""
+    grouping duplicates with dicts; out: each dataset's QA document, in plan order, and the
+    future of ``motion_plot`` (None without a pool). With a pool every shard is queued at once,
+    so the workers check the next datasets while this process runs a finished dataset's pass;
+    the motion plot is drawn there as soon as the last pass is done."""
     queued = {
         p.ds_id: [pool.submit(check_shard, *job) for job in p.jobs]
         for p in plans
@@ -147,6 +148,10 @@ def _run_here(plans: Sequence[steps.DatasetPlan], bar, pool) -> list[dict]:
         done[plan.ds_id] = steps.dataset_records(plan, _members(plan, bar, queued.get(plan.ds_id)))
         if pool is not None:  # the records as checked, stored on a worker meanwhile
             storing.append(pool.submit(steps.store_records, plan, *done[plan.ds_id]))
+    drawing = None
+    if pool is not None:
+        motion = [done[p.ds_id][1].get("motion") for p in plans]
+        drawing = pool.submit(qa_motion_flags.plot_motion, motion, motion_plot)
     marks = qa_groups.group_marks(
         ((p.ds_id, p.name, p.path, done[p.ds_id][0]) for p in plans), qa_groups.near_verifier()
     )
@@ -158,31 +163,27 @@ def _run_here(plans: Sequence[steps.DatasetPlan], bar, pool) -> list[dict]:
     ]
     for future in storing:
         future.result()
-    return docs
+    return docs, drawing
 
 
-def _write_summary(summary: dict, rows: list[dict], summary_dir: str, pool) -> None:
-    """qa_summary.txt, qa_summary.png and qa_motion.png into ``summary_dir`` (the two plots
-    drawn at once on ``pool`` when there is one); their paths added to ``summary``."""
+def _write_summary(summary: dict, rows: list[dict], summary_dir: str, drawing=None) -> None:
+    """qa_summary.txt, qa_summary.png and qa_motion.png into ``summary_dir`` (the motion plot
+    already being drawn by the future ``drawing`` when there is one); their paths added to
+    ``summary``."""
     files.makedirs(summary_dir)
     summary["summary_text"] = files.join(summary_dir, qa_report.SUMMARY_TEXT)
     summary["summary_plot"] = files.join(summary_dir, qa_report.SUMMARY_PLOT)
     files.write_bytes_atomically(
         summary["summary_text"], qa_report.summary_text(summary, FLAGS).encode()
     )
-    plots = [
-        (qa_report.plot_summary, rows, FLAGS, summary["summary_plot"]),
-        (
-            qa_motion_flags.plot_motion,
-            [r["motion"] for r in rows],
-            files.join(summary_dir, MOTION_PLOT),
-        ),
-    ]
-    if pool is None:
-        results = [fn(*args) for fn, *args in plots]
+    qa_report.plot_summary(rows, FLAGS, summary["summary_plot"])
+    if drawing is None:
+        motion = [r["motion"] for r in rows]
+        summary["motion_plot"] = qa_motion_flags.plot_motion(
+            motion, files.join(summary_dir, MOTION_PLOT)
+        )
     else:
-        results = [f.result() for f in [pool.submit(fn, *args) for fn, *args in plots]]
-    summary["motion_plot"] = results[1]
+        summary["motion_plot"] = drawing.result()
 
 
 # ------------------------------------------------------------------------------------ a run
@@ -266,8 +267,10 @@ def run_qa(
     total = sum(p.num_episodes for p in plans)
     already = sum(p.num_episodes for p in plans if p.stored)
     with _progress(total, already, progress) as bar, _workers(workers) as pool:
+        drawing = None
         if runner is None:
-            docs = _run_here(plans, bar, pool)
+            motion_plot = files.join(summary_dir, MOTION_PLOT)
+            docs, drawing = _run_here(plans, bar, pool, motion_plot)
         else:
             docs = qa_pipeline.run_pipeline(plans, runner, list(pipeline_args), bar)
         rows = [_row(p, doc) for p, doc in zip(plans, docs, strict=True)]
@@ -279,7 +282,7 @@ def run_qa(
             "datasets": rows,
             "total": qa_report.total(rows, FLAGS),
         }
-        _write_summary(summary, rows, summary_dir, pool)
+        _write_summary(summary, rows, summary_dir, drawing)
     summary["seconds"] = round(time.monotonic() - start, 2)
     return summary
 
