@@ -43,11 +43,12 @@ OUT_DIR = os.path.join(BENCH_DIR, "qa_out")
 def _data() -> tuple[str, str]:
     """(data dir, description): a generated Bridge sample and its copies, made once."""
     from oxe_pipeline import convert
+    from oxe_pipeline.stats import find_datasets
     from oxe_pipeline.synth import samples
     from standardizers import registry
 
     first = os.path.join(DATA_DIR, "bridge_dataset")
-    if not os.path.exists(os.path.join(first, "0.1.0", "dataset_info.json")):
+    if not os.path.isdir(first) or not find_datasets(first):  # made once, reused after
         src = samples.generate_dataset(
             "bridge_dataset", os.path.join(BENCH_DIR, "qa_raw"), episodes={"train": EPISODES}
         )

@@ -33,6 +33,8 @@ same fingerprint, QA_VERSION, thresholds and QA code is not read again.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import gc
 import os
 import sys
 import time
@@ -97,8 +99,15 @@ def _workers(workers: int):
         yield None
         return
     figures.pyplot()  # imported before the fork, so a worker draws the motion plot at once
-    with forked_pool(workers) as pool:
-        yield pool
+    # the objects there before the fork are left out of garbage collections until the run
+    # ends (as Python's gc docs advise for forked workers): neither this process's collections
+    # nor the workers' walk them again (here they cost up to 0.2 s of the run's serial tail)
+    gc.freeze()
+    try:
+        with forked_pool(workers) as pool:
+            yield pool
+    finally:
+        gc.unfreeze()
 
 
 def _progress(total: int, initial: int, enabled: bool):
@@ -123,67 +132,77 @@ def _members(plan: steps.DatasetPlan, bar, futures=None) -> list[tuple]:
     if plan.stored:
         return [steps.stored_member(plan)]
     if futures is None:
-        return steps.episode_members(check_shard(*job, bar=bar) for job in plan.jobs)
-    parts = []
+        return [m for job in plan.jobs for m in steps.shard_members(plan, job, bar=bar)]
+    members = []
     for job, future in zip(plan.jobs, futures, strict=True):
-        parts.append(future.result())
+        part = future.result()
         bar.set_description(f"qa {plan.name}/{job[2]}")
-        bar.update(len(parts[-1]))
-    return steps.episode_members(parts)
+        bar.update(sum(m[0] == "episode" for m in part))
+        members += part
+    return members
 
 
-def _run_here(plans: Sequence[steps.DatasetPlan], bar, pool, motion_plot: str) -> tuple:
+def _run_here(plans: Sequence[steps.DatasetPlan], bar, pool, summary_dir: str) -> tuple:
     """The run in this process (its shards on ``pool``'s forked processes when there is one),
     grouping duplicates with dicts; out: each dataset's QA document, in plan order, and the
-    future of ``motion_plot`` (None without a pool). With a pool every shard is queued at once,
-    so the workers check the next datasets while this process runs a finished dataset's pass;
-    the motion plot is drawn there as soon as the last pass is done."""
-    queued = {
-        p.ds_id: [pool.submit(check_shard, *job) for job in p.jobs]
-        for p in plans
-        if pool is not None and not p.stored
-    }
-    done, storing = {}, []
+    plots being drawn ({file name: future}; none without a pool). With a pool every shard is
+    queued at once, so the workers check the next datasets while this process runs a finished
+    dataset's pass; the motion plot is drawn there as soon as the last pass is done, the
+    summary plot as soon as the duplicates are known, while this process writes the files."""
+    queued = {}
+    for p in plans:
+        if pool is not None and not p.stored:
+            light = dataclasses.replace(p, jobs=())  # what goes with each of its jobs
+            queued[p.ds_id] = [pool.submit(steps.shard_members, light, job) for job in p.jobs]
+    done, storing, drawings = {}, [], {}
     for plan in plans:
         done[plan.ds_id] = steps.dataset_records(plan, _members(plan, bar, queued.get(plan.ds_id)))
         if pool is not None:  # the records as checked, stored on a worker meanwhile
             storing.append(pool.submit(steps.store_records, plan, *done[plan.ds_id]))
-    drawing = None
     if pool is not None:
         motion = [done[p.ds_id][1].get("motion") for p in plans]
-        drawing = pool.submit(qa_motion_flags.plot_motion, motion, motion_plot)
+        path = files.join(summary_dir, MOTION_PLOT)
+        drawings[MOTION_PLOT] = pool.submit(qa_motion_flags.plot_motion, motion, path)
     marks = qa_groups.group_marks(
         ((p.ds_id, p.name, p.path, done[p.ds_id][0]) for p in plans), qa_groups.near_verifier()
     )
-    # here, not on the pool: polars (the parquet writer) does not work in a forked process
-    # once this one has used it
-    docs = [
-        steps.write_dataset(p, *done[p.ds_id], marks.get(p.ds_id, []), store=pool is None)
-        for p in plans
-    ]
+    documents = [steps.marked_document(p, *done[p.ds_id], marks.get(p.ds_id, [])) for p in plans]
+    docs = [doc for doc, _ in documents]
+    if pool is not None:
+        rows = [_row(p, doc) for p, doc in zip(plans, docs, strict=True)]
+        path = files.join(summary_dir, qa_report.SUMMARY_PLOT)
+        drawings[qa_report.SUMMARY_PLOT] = pool.submit(qa_report.plot_summary, rows, FLAGS, path)
+    # the files here, not on the pool: polars (the parquet writer) does not work in a forked
+    # process once this one has used it
+    for plan, (doc, marked) in zip(plans, documents, strict=True):
+        if pool is None:
+            steps.store_records(plan, *done[plan.ds_id])
+        steps.write_files(plan, doc, marked)
     for future in storing:
         future.result()
-    return docs, drawing
+    return docs, drawings
 
 
-def _write_summary(summary: dict, rows: list[dict], summary_dir: str, drawing=None) -> None:
-    """qa_summary.txt, qa_summary.png and qa_motion.png into ``summary_dir`` (the motion plot
-    already being drawn by the future ``drawing`` when there is one); their paths added to
+def _write_summary(summary: dict, rows: list[dict], summary_dir: str, drawings: dict) -> None:
+    """qa_summary.txt, qa_summary.png and qa_motion.png into ``summary_dir`` (a plot already
+    being drawn is the future under its file name in ``drawings``); their paths added to
     ``summary``."""
     files.makedirs(summary_dir)
     summary["summary_text"] = files.join(summary_dir, qa_report.SUMMARY_TEXT)
-    summary["summary_plot"] = files.join(summary_dir, qa_report.SUMMARY_PLOT)
     files.write_bytes_atomically(
         summary["summary_text"], qa_report.summary_text(summary, FLAGS).encode()
     )
-    qa_report.plot_summary(rows, FLAGS, summary["summary_plot"])
-    if drawing is None:
-        motion = [r["motion"] for r in rows]
-        summary["motion_plot"] = qa_motion_flags.plot_motion(
-            motion, files.join(summary_dir, MOTION_PLOT)
-        )
+    if qa_report.SUMMARY_PLOT in drawings:
+        summary["summary_plot"] = drawings[qa_report.SUMMARY_PLOT].result()
     else:
-        summary["motion_plot"] = drawing.result()
+        path = files.join(summary_dir, qa_report.SUMMARY_PLOT)
+        summary["summary_plot"] = qa_report.plot_summary(rows, FLAGS, path)
+    if MOTION_PLOT in drawings:
+        summary["motion_plot"] = drawings[MOTION_PLOT].result()
+    else:
+        motion = [r["motion"] for r in rows]
+        path = files.join(summary_dir, MOTION_PLOT)
+        summary["motion_plot"] = qa_motion_flags.plot_motion(motion, path)
 
 
 # ------------------------------------------------------------------------------------ a run
@@ -267,10 +286,9 @@ def run_qa(
     total = sum(p.num_episodes for p in plans)
     already = sum(p.num_episodes for p in plans if p.stored)
     with _progress(total, already, progress) as bar, _workers(workers) as pool:
-        drawing = None
+        drawings: dict = {}
         if runner is None:
-            motion_plot = files.join(summary_dir, MOTION_PLOT)
-            docs, drawing = _run_here(plans, bar, pool, motion_plot)
+            docs, drawings = _run_here(plans, bar, pool, summary_dir)
         else:
             docs = qa_pipeline.run_pipeline(plans, runner, list(pipeline_args), bar)
         rows = [_row(p, doc) for p, doc in zip(plans, docs, strict=True)]
@@ -282,7 +300,7 @@ def run_qa(
             "datasets": rows,
             "total": qa_report.total(rows, FLAGS),
         }
-        _write_summary(summary, rows, summary_dir, drawing)
+        _write_summary(summary, rows, summary_dir, drawings)
     summary["seconds"] = round(time.monotonic() - start, 2)
     return summary
 

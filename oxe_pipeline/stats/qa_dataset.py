@@ -56,12 +56,14 @@ class _Pass:
         self.width = width.pop()
         self.motion, self.grippers, absolute = checks.action_dims(encoding, self.width)
         self.actions = np.concatenate([a.action for a in arrays])
+        dims = (self.motion, self.grippers, absolute)
         self.idle = [
-            checks.idle_mask(a.action, self.motion, self.grippers, absolute) for a in arrays
+            a.idle if a.idle is not None else checks.idle_mask(a.action, *dims) for a in arrays
         ]
         still = checks.STILL_MOTION_NORM
         self.still = [
-            checks.idle_mask(a.action, self.motion, self.grippers, absolute, still) for a in arrays
+            a.still if a.still is not None else checks.idle_mask(a.action, *dims, still)
+            for a in arrays
         ]
         self.proprios = _proprios(arrays)
         self.findings: list[dict[str, Any]] = []

@@ -85,12 +85,16 @@ class EpisodeQA:
 @dataclasses.dataclass
 class EpisodeArrays:
     """What the dataset-level checks need of one episode, kept after its pass: the actions
-    float32 [T, A], the proprio float32 [T, P] (None when the episode has none) and the
-    dataset's declared design ``check_episode`` was given."""
+    float32 [T, A], the proprio float32 [T, P] (None when the episode has none), the
+    dataset's declared design ``check_episode`` was given, and the episode's idle and still
+    masks bool [T] (``qa_checks.idle_mask`` at IDLE_MOTION_NORM and STILL_MOTION_NORM of these
+    actions; None: ``dataset_pass`` computes them), so the pass need not compute them again."""
 
     action: np.ndarray
     proprio: np.ndarray | None = None
     declared: tuple[str, ...] = ()
+    idle: np.ndarray | None = None
+    still: np.ndarray | None = None
 
 
 def near_duplicates(sig_a: bytes, sig_b: bytes) -> bool:
@@ -214,8 +218,9 @@ def check_episode(
     dataset, split, episode and field for unusable data."""
     steps, meta = episode["steps"], episode["episode_metadata"]
     action = _actions(steps, name, split, index)
+    stored = action.astype(np.float32)  # the standard schema's dtype, as the arrays keep it
     motion, grippers, absolute = checks.action_dims(encoding, action.shape[1])
-    idle = checks.idle_mask(action, motion, grippers, absolute)
+    idle = checks.idle_mask(stored, motion, grippers, absolute)
     ranges = checks.runs(idle)
     flags = set()
     if checks.has_idle_run(ranges):
@@ -228,7 +233,7 @@ def check_episode(
     key = hashlib.blake2b(checks.action_digest(action), digest_size=16)
     record = EpisodeQA(split, index, len(action), flags, ranges, b"")
     _episode_reasons(record, name, texts)
-    still = checks.idle_mask(action, motion, grippers, absolute, checks.STILL_MOTION_NORM)
+    still = checks.idle_mask(stored, motion, grippers, absolute, checks.STILL_MOTION_NORM)
     thumbs = _cameras(record, name, steps, meta, still, key)
     record.key = key.digest()
     if len(action):
@@ -237,4 +242,4 @@ def check_episode(
     proprio = steps.get(schema.PROPRIO_KEY)
     if proprio is not None:
         proprio = np.asarray(proprio, np.float32).reshape(len(action), -1)
-    return record, EpisodeArrays(action.astype(np.float32), proprio, tuple(declared))
+    return record, EpisodeArrays(stored, proprio, tuple(declared), idle, still)

@@ -56,7 +56,7 @@ def _check(item: tuple, plans: dict[int, steps.DatasetPlan]):
     if job is None:
         yield ds_id, steps.stored_member(plans[ds_id])
         return
-    for member in steps.episode_members([steps.check_shard(*job, bar=_Ticks())]):
+    for member in steps.shard_members(plans[ds_id], job, bar=_Ticks()):
         yield ds_id, member
 
 

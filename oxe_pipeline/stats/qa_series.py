@@ -76,12 +76,17 @@ def clip_limits(
     out: dict[tuple[int, str], float] = {}
     if not len(cat):
         return out
+    episode_of_row = np.repeat(np.arange(len(arrays)), [len(a) for a in arrays])
     for d in dims:
         for side, value in (("minimum", cat[:, d].min()), ("maximum", cat[:, d].max())):
+            reaching = np.unique(episode_of_row[cat[:, d] == value])
+            if len(reaching) < checks.CLIP_MIN_EPISODES:
+                continue
             series = {
-                hashlib.blake2b(np.ascontiguousarray(a[:, d]).tobytes(), digest_size=8).digest()
-                for a in arrays
-                if len(a) and np.any(a[:, d] == value)
+                hashlib.blake2b(
+                    np.ascontiguousarray(arrays[i][:, d]).tobytes(), digest_size=8
+                ).digest()
+                for i in reaching
             }
             if len(series) >= checks.CLIP_MIN_EPISODES:
                 out[(int(d), side)] = float(value)

@@ -54,7 +54,8 @@ class DatasetPlan:
     """One dataset of a run as the launching process plans it: ds_id (its place in the run),
     NAME, path, where its files go, its fingerprint and the shard table it came from, the
     check's identity (``qa_store.identity``), its encoding and declared design, its episodes;
-    ``stored``: its stored records still hold (no shard is read), else ``jobs``, its shards."""
+    ``stored``: its stored records still hold (no shard is read), else ``jobs``, its shards,
+    and ``layout``, what the action-motion check knows of it (``qa_motion.motion_layout``)."""
 
     ds_id: int
     name: str
@@ -68,6 +69,7 @@ class DatasetPlan:
     stored: bool = False
     encoding: str | None = None
     jobs: tuple[ShardJob, ...] = ()
+    layout: qa_motion.MotionLayout | None = None
 
 
 def dataset_name(path: str) -> str:
@@ -112,7 +114,10 @@ def plan_dataset(ds_id: int, path: str, out_dir: str) -> DatasetPlan:
             jobs.append((name, parser, split, shard.path, at, encoding, declared))
             at += shard.num_episodes
     total = sum(source.num_episodes(s) for s in source.splits)
-    return dataclasses.replace(plan, num_episodes=total, encoding=encoding, jobs=tuple(jobs))
+    layout = qa_motion.motion_layout(path)
+    return dataclasses.replace(
+        plan, num_episodes=total, encoding=encoding, jobs=tuple(jobs), layout=layout
+    )
 
 
 def _action_encoding(source: rlds.SourceDataset, conversion: dict) -> str | None:
@@ -159,6 +164,17 @@ def check_shard(
     return out
 
 
+def shard_members(plan: DatasetPlan, job: ShardJob, bar=None) -> list[tuple]:
+    """One shard of ``plan`` checked (``check_shard``), as members for ``dataset_records``: an
+    ("episode", record, arrays) per episode and ("motion", split, first index, accumulator),
+    the shard's action-motion statistics (``qa_motion``), which the dataset's pass merges in
+    shard order, so every runner and worker count gets the same numbers."""
+    pairs = check_shard(*job, bar=bar)
+    acc = qa_motion.motion_accumulator(plan.layout)
+    acc.add_many([arrays for _, arrays in pairs])
+    return [*episode_members([pairs]), ("motion", job[2], job[4], acc)]
+
+
 def stored_member(plan: DatasetPlan) -> tuple:
     """A stored dataset's one member for ``dataset_records``: ("stored", records, findings)."""
     doc = qa_store.load(plan.out_dir)
@@ -176,8 +192,10 @@ def episode_members(parts: Iterable[list[tuple[EpisodeQA, EpisodeArrays]]]) -> l
 
 
 def member_records(member: tuple) -> list[EpisodeQA]:
-    """The records a member holds: an episode's one, a stored dataset's all."""
-    return [member[1]] if member[0] == "episode" else member[1]
+    """The records a member holds: an episode's one, a stored dataset's all, a shard's motion
+    statistics none."""
+    kind = member[0]
+    return [member[1]] if kind == "episode" else member[1] if kind == "stored" else []
 
 
 def dataset_records(
@@ -189,10 +207,11 @@ def dataset_records(
     for m in members:
         if m[0] == "stored":
             return m[1], m[2]
-    pairs = sorted((m[1:] for m in members), key=lambda p: (p[0].split, p[0].index))
+    episodes = [m[1:] for m in members if m[0] == "episode"]
+    pairs = sorted(episodes, key=lambda p: (p[0].split, p[0].index))
     records, arrays = [record for record, _ in pairs], [a for _, a in pairs]
     statistics = _statistics(plan.path)
-    layout = qa_motion.motion_layout(plan.path)
+    layout = plan.layout
     findings = dataset_pass(
         plan.name,
         plan.encoding,
@@ -203,7 +222,8 @@ def dataset_records(
         proprio_bounded=_bounded_columns(layout),
     )
     findings = dict(findings or {})
-    findings["motion"] = dataset_motion(layout, arrays)
+    shards = sorted((m[1:] for m in members if m[0] == "motion"), key=lambda m: m[:2])
+    findings["motion"] = dataset_motion(layout, [acc for _, _, acc in shards])
     findings[FINDINGS_KEY] = [
         *findings.get(FINDINGS_KEY, []),
         *qa_motion_flags.motion_flags(findings["motion"]),
@@ -228,13 +248,15 @@ def _statistics(path: str) -> dict | None:
 
 
 def dataset_motion(
-    layout: qa_motion.MotionLayout, arrays: Sequence[EpisodeArrays]
+    layout: qa_motion.MotionLayout, shards: Sequence[qa_motion.MotionAccumulator]
 ) -> dict[str, Any]:
-    """The action-motion report of a dataset's episodes (``qa_motion``: per dimension the sign,
-    scale, lag and fit of the action against the proprio's motion, where its standardizer
-    declares the proprio's end-effector pose; "not checkable" with the reason otherwise)."""
+    """The action-motion report of a dataset from its shards' accumulators, merged in the
+    order given (``qa_motion``: per dimension the sign, scale, lag and fit of the action
+    against the proprio's motion, where its standardizer declares the proprio's end-effector
+    pose; "not checkable" with the reason otherwise)."""
     acc = qa_motion.motion_accumulator(layout)
-    acc.add_many(list(arrays))
+    for part in shards:
+        acc.merge(part)
     return qa_motion.motion_report(acc)
 
 
@@ -276,26 +298,44 @@ def store_records(plan: DatasetPlan, records: list[EpisodeQA], findings: dict[st
     qa_store.save(plan.out_dir, plan.identity, plan.shard_table, records, findings)
 
 
+def marked_document(
+    plan: DatasetPlan,
+    records: list[EpisodeQA],
+    findings: dict[str, Any],
+    marks: Iterable[qa_groups.Mark],
+) -> tuple[dict[str, Any], list[EpisodeQA]]:
+    """One dataset's QA document with its duplicate marks applied, and its marked records (for
+    ``write_files``); nothing is written."""
+    marked = qa_groups.apply_marks(records, sorted(marks))
+    ds = DatasetQA(
+        plan.name, plan.path, plan.fingerprint, marked, plan.out_dir, plan.declared, findings
+    )
+    return qa_document(ds), marked
+
+
+def write_files(plan: DatasetPlan, doc: dict[str, Any], marked: list[EpisodeQA]) -> None:
+    """``oxe_qa.json`` (the document) and ``oxe_qa.parquet`` (the marked records) of one
+    dataset, into its out_dir."""
+    files.makedirs(plan.out_dir)
+    files.write_json_atomically(files.join(plan.out_dir, QA_FILE), doc)
+    qa_report.write_table(
+        files.join(plan.out_dir, QA_TABLE),
+        plan.name,
+        [dataclasses.asdict(e) for e in marked],
+        FLAGS,
+    )
+
+
 def write_dataset(
     plan: DatasetPlan,
     records: list[EpisodeQA],
     findings: dict[str, Any],
     marks: Iterable[qa_groups.Mark],
-    store: bool = True,
 ) -> dict[str, Any]:
-    """Write one dataset's files into its out_dir: its stored records (``store_records``;
-    ``store=False``: the caller stores them), then, with its duplicate marks applied,
-    ``oxe_qa.json`` and ``oxe_qa.parquet``. Out: the QA document."""
-    if store:
-        store_records(plan, records, findings)
-    files.makedirs(plan.out_dir)
-    marked = qa_groups.apply_marks(records, sorted(marks))
-    ds = DatasetQA(
-        plan.name, plan.path, plan.fingerprint, marked, plan.out_dir, plan.declared, findings
-    )
-    doc = qa_document(ds)
-    files.write_json_atomically(files.join(plan.out_dir, QA_FILE), doc)
-    qa_report.write_table(
-        files.join(plan.out_dir, QA_TABLE), ds.name, [dataclasses.asdict(e) for e in marked], FLAGS
-    )
+    """Write one dataset's files into its out_dir: its stored records (``store_records``),
+    then, with its duplicate marks applied, ``oxe_qa.json`` and ``oxe_qa.parquet``. Out: the
+    QA document."""
+    store_records(plan, records, findings)
+    doc, marked = marked_document(plan, records, findings, marks)
+    write_files(plan, doc, marked)
     return doc
