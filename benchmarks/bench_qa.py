@@ -31,12 +31,12 @@ import time
 
 from benchmarks.common import BENCH_DIR
 
-EPISODES = 300
-COPIES = 2
+EPISODES = 400
+COPIES = 3
 EPISODES_PER_SHARD = 10
-ROUNDS = 2
+ROUNDS = 3
 WORKERS_ON_PAPER = 64
-DATA_DIR = os.path.join(BENCH_DIR, "qa_data")
+DATA_DIR = os.path.join(BENCH_DIR, f"qa_data_{EPISODES}")  # made once for its size
 OUT_DIR = os.path.join(BENCH_DIR, "qa_out")
 
 
@@ -61,7 +61,8 @@ def _data() -> tuple[str, str]:
         if not os.path.exists(copy):
             shutil.copytree(first, copy, ignore=shutil.ignore_patterns("oxe_qa*", ".*"))
     what = f"a generated bridge_dataset ({EPISODES} episodes, 256x256 primary camera)"
-    return DATA_DIR, f"{what} and {COPIES - 1} copy, {EPISODES_PER_SHARD} episodes a shard"
+    copies = f"{COPIES - 1} cop{'y' if COPIES == 2 else 'ies'}"
+    return DATA_DIR, f"{what} and {copies}, {EPISODES_PER_SHARD} episodes a shard"
 
 
 def _shards(data_dir: str) -> list[tuple[str, object]]:

@@ -147,8 +147,9 @@ def _run_here(plans: Sequence[steps.DatasetPlan], bar, pool, summary_dir: str) -
     grouping duplicates with dicts; out: each dataset's QA document, in plan order, and the
     plots being drawn ({file name: future}; none without a pool). With a pool every shard is
     queued at once, so the workers check the next datasets while this process runs a finished
-    dataset's pass; the motion plot is drawn there as soon as the last pass is done, the
-    summary plot as soon as the duplicates are known, while this process writes the files."""
+    dataset's pass and stores its records; the last dataset's records are stored and the motion
+    plot drawn there as soon as the last pass is done, the summary plot as soon as the
+    duplicates are known, while this process writes the files."""
     queued = {}
     for p in plans:
         if pool is not None and not p.stored:
@@ -157,8 +158,12 @@ def _run_here(plans: Sequence[steps.DatasetPlan], bar, pool, summary_dir: str) -
     done, storing, drawings = {}, [], {}
     for plan in plans:
         done[plan.ds_id] = steps.dataset_records(plan, _members(plan, bar, queued.get(plan.ds_id)))
-        if pool is not None:  # the records as checked, stored on a worker meanwhile
+        if plan.stored:  # a reused dataset's records are stored already
+            continue
+        if pool is not None and plan is plans[-1]:  # the workers are free by now
             storing.append(pool.submit(steps.store_records, plan, *done[plan.ds_id]))
+        else:  # here, while the workers check the next shards (a task queued behind them waits)
+            steps.store_records(plan, *done[plan.ds_id])
     if pool is not None:
         motion = [done[p.ds_id][1].get("motion") for p in plans]
         path = files.join(summary_dir, MOTION_PLOT)
@@ -175,8 +180,6 @@ def _run_here(plans: Sequence[steps.DatasetPlan], bar, pool, summary_dir: str) -
     # the files here, not on the pool: polars (the parquet writer) does not work in a forked
     # process once this one has used it
     for plan, (doc, marked) in zip(plans, documents, strict=True):
-        if pool is None:
-            steps.store_records(plan, *done[plan.ds_id])
         steps.write_files(plan, doc, marked)
     for future in storing:
         future.result()

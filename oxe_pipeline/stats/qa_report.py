@@ -19,7 +19,8 @@ def write_table(
     """Write ``oxe_qa.parquet`` atomically: one row per episode with dataset, split, index,
     num_steps, flags (list of str), one bool column per flag (``flag_<name>``), idle_steps
     (list of [start, end]), num_idle_steps, duplicate_of (null when none), outlier_steps,
-    blank_frames and frozen_frames. In: ``EpisodeQA`` records as dicts (``dataclasses.asdict``), the flag names in order."""
+    blank_frames and frozen_frames. In: ``EpisodeQA`` records as dicts
+    (their fields: ``vars(record)``, only read), the flag names in order."""
     import polars as pl  # lazily: polars costs ~0.3 s to import and only writing needs it
 
     rows = []

@@ -321,7 +321,7 @@ def write_files(plan: DatasetPlan, doc: dict[str, Any], marked: list[EpisodeQA])
     qa_report.write_table(
         files.join(plan.out_dir, QA_TABLE),
         plan.name,
-        [dataclasses.asdict(e) for e in marked],
+        [vars(e) for e in marked],  # read, not changed: no deep copy
         FLAGS,
     )
 
