@@ -123,6 +123,7 @@ class Learner:
         self.schedule = diffusion.cosine_schedule(model_cfg.diffusion_steps)
         self.tx = make_optimizer(train_cfg)
         self.base_rng = jax.random.PRNGKey(train_cfg.seed)
+        self._seed_key = np.asarray(self.base_rng)  # host data: every process passes the same
         self.mesh = mesh if mesh is not None else parallel.make_mesh()
         self.accumulate = max(1, int(accumulate))
         init_fn = _init_params_fn(self)
@@ -135,7 +136,9 @@ class Learner:
         )
         self._init_params = jax.jit(init_fn, out_shardings=self.param_shardings)
         self._init_opt = jax.jit(self.tx.init, out_shardings=self.opt_shardings)
-        self.train_step = jax.jit(
+        # the seed's key is an argument, not a constant of the program: runs that differ only
+        # in their seed compile one program (and hit the persistent compilation cache)
+        self._train_step = jax.jit(
             _train_step_fn(self),
             donate_argnums=(0, 1),
             out_shardings=(
@@ -147,6 +150,10 @@ class Learner:
         self.eval_step = jax.jit(_eval_step_fn(self))
         self.forward = jax.jit(_forward_fn(self))
         self.sample = jax.jit(_sample_fn(self))
+
+    def train_step(self, params, opt_state, step, inputs, actions, mask):
+        """One optimizer step (see the class docstring), its randomness ``fold_in(seed, step)``."""
+        return self._train_step(params, opt_state, step, inputs, actions, mask, self._seed_key)
 
     def init(self, seed: int | None = None):
         """Fresh (params, opt_state) on the mesh, from ``seed`` (default: the training seed)."""
@@ -234,8 +241,8 @@ def _train_step_fn(learner: Learner):
             return jax.value_and_grad(loss_fn)(params, inputs, actions, mask, rng)
         return _accumulated_gradients(loss_fn, k, params, (inputs, actions, mask), rng)
 
-    def train_step(params, opt_state, step, inputs, actions, mask):
-        rng = jax.random.fold_in(learner.base_rng, step)
+    def train_step(params, opt_state, step, inputs, actions, mask, seed_key):
+        rng = jax.random.fold_in(seed_key, step)
         loss, grads = gradients(params, inputs, actions, mask, rng)
         updates, opt_state = learner.tx.update(grads, opt_state, params)
         params = jax.tree_util.tree_map(lambda p, u: p + u, params, updates)
