@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from typing import Any
 
 from oxe_pipeline.core.files import write_bytes_atomically
@@ -14,10 +15,16 @@ METRICS_FILE = "metrics.jsonl"
 
 def tensorboard_writer(run_dir: str):
     """A tensorboardX writer into RUN_DIR/tensorboard, None when tensorboardX is missing."""
+    blocked = "torch" not in sys.modules
+    if blocked:  # tensorboardX imports PyTorch (2-3 s) only to accept its tensors, if it can;
+        sys.modules["torch"] = None  # the metrics are floats: its `import torch` fails here
     try:
-        from tensorboardX import SummaryWriter
+        from tensorboardX import SummaryWriter  # lazily: an optional dependency
     except ImportError:
         return None
+    finally:
+        if blocked and sys.modules.get("torch", 0) is None:
+            del sys.modules["torch"]  # a later `import torch` works as ever
     return SummaryWriter(os.path.join(run_dir, "tensorboard"))
 
 

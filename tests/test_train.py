@@ -3,6 +3,7 @@
 import json
 import os
 import subprocess
+import sys
 
 import jax
 import numpy as np
@@ -376,3 +377,20 @@ def test_stream_overrides_that_change_the_model_inputs_are_refused(key, tmp_path
     with pytest.raises(T.OxeError, match=key):
         T.train(str(tmp_path / "m.json"), str(tmp_path / "run"), stream_overrides={key: 1})
     assert not (tmp_path / "run").exists()
+
+
+def test_the_tensorboard_writer_leaves_pytorch_unimported_and_importable(tmp_path):
+    """tensorboardX would import PyTorch (seconds) for tensors the metrics never are."""
+    code = (
+        "import sys\n"
+        "from octo_train.metrics import log_metrics, tensorboard_writer\n"
+        f"w = tensorboard_writer({str(tmp_path)!r})\n"
+        f"log_metrics({str(tmp_path)!r}, w, {{'step': 3, 'loss': 1.5}})\n"
+        "assert 'torch' not in sys.modules, 'imported'\n"
+        "import torch\n"
+        "print(torch.zeros(2).sum().item())\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "0.0", proc.stderr[-2000:]
+    assert os.listdir(tmp_path / "tensorboard")
+    assert read_metrics(str(tmp_path)) == [{"step": 3, "loss": 1.5}]
