@@ -172,7 +172,8 @@ def shard_members(plan: DatasetPlan, job: ShardJob, bar=None) -> list[tuple]:
     pairs = check_shard(*job, bar=bar)
     acc = qa_motion.motion_accumulator(plan.layout)
     acc.add_many([arrays for _, arrays in pairs])
-    return [*episode_members([pairs]), ("motion", job[2], job[4], acc)]
+    episodes = [("episode", record, arrays) for record, arrays in pairs]
+    return [*episodes, ("motion", job[2], job[4], acc)]
 
 
 def stored_member(plan: DatasetPlan) -> tuple:
@@ -184,11 +185,6 @@ def stored_member(plan: DatasetPlan) -> tuple:
             f"{plan.out_dir}) changed during the run; rerun oxe qa"
         )
     return ("stored", *qa_store.records(doc))
-
-
-def episode_members(parts: Iterable[list[tuple[EpisodeQA, EpisodeArrays]]]) -> list[tuple]:
-    """Checked shards' pairs as members for ``dataset_records``: ("episode", record, arrays)."""
-    return [("episode", record, arrays) for part in parts for record, arrays in part]
 
 
 def member_records(member: tuple) -> list[EpisodeQA]:
@@ -211,7 +207,6 @@ def dataset_records(
     pairs = sorted(episodes, key=lambda p: (p[0].split, p[0].index))
     records, arrays = [record for record, _ in pairs], [a for _, a in pairs]
     statistics = _statistics(plan.path)
-    layout = plan.layout
     findings = dataset_pass(
         plan.name,
         plan.encoding,
@@ -219,11 +214,11 @@ def dataset_records(
         arrays,
         statistics,
         plan.declared,
-        proprio_bounded=_bounded_columns(layout),
+        proprio_bounded=_bounded_columns(plan.layout),
     )
     findings = dict(findings or {})
     shards = sorted((m[1:] for m in members if m[0] == "motion"), key=lambda m: m[:2])
-    findings["motion"] = dataset_motion(layout, [acc for _, _, acc in shards])
+    findings["motion"] = dataset_motion(plan.layout, [acc for _, _, acc in shards])
     findings[FINDINGS_KEY] = [
         *findings.get(FINDINGS_KEY, []),
         *qa_motion_flags.motion_flags(findings["motion"]),
